@@ -1,0 +1,8 @@
+//! The robot agent: everything that runs on the robot's own computer.
+//!
+//! It stays light: it captures and compresses the stereo pair, streams it to
+//! the perception server, and turns the returned range and bearing into
+//! Pioneer motion. Pure logic (packets, control) lives in modules without I/O;
+//! the serial port, cameras and zenoh sit at the edges.
+
+pub mod tap;

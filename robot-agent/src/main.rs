@@ -1,0 +1,109 @@
+//! `robot-agent`: thin command-line wiring over the `robot_agent` library.
+
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use clap::{Parser, Subcommand};
+use sf_shared::config::ZenohSettings;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "robot-agent",
+    version,
+    about = "stereo-follow's process on the robot"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print every sample under a key expression as one JSON line (binary messages decoded).
+    Tap {
+        /// Key expression, e.g. 'follow/**'.
+        #[arg(default_value = "follow/**")]
+        key_expr: String,
+        /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+        #[arg(short = 'e', long = "connect")]
+        connect: Vec<String>,
+        /// Endpoint to listen on (repeatable).
+        #[arg(short = 'l', long = "listen")]
+        listen: Vec<String>,
+        /// zenoh JSON5 config file.
+        #[arg(short = 'c', long = "config")]
+        config: Option<std::path::PathBuf>,
+        /// Stop after this many samples.
+        #[arg(long)]
+        count: Option<u64>,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(err) => {
+            eprintln!("robot-agent: cannot start the async runtime: {err}");
+            return ExitCode::from(2);
+        }
+    };
+    match runtime.block_on(run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("robot-agent: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Tap {
+            key_expr,
+            connect,
+            listen,
+            config,
+            count,
+        } => {
+            let settings = ZenohSettings {
+                config_file: config,
+                listen,
+                connect,
+                ..ZenohSettings::default()
+            };
+            let session = sf_shared::session::open(&settings).await?;
+            let subscriber = session
+                .declare_subscriber(key_expr.as_str())
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("subscribing to {key_expr}"))?;
+            eprintln!("robot-agent tap: subscribed to {key_expr}");
+            let mut seen = 0u64;
+            while let Ok(sample) = subscriber.recv_async().await {
+                let payload = sample.payload().to_bytes();
+                let line = robot_agent::tap::describe_payload(
+                    sample.key_expr().as_str(),
+                    &sample.encoding().to_string(),
+                    &payload,
+                );
+                println!("{line}");
+                seen += 1;
+                if count.is_some_and(|n| seen >= n) {
+                    break;
+                }
+            }
+            Ok(())
+        }
+    }
+}

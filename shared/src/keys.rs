@@ -1,0 +1,155 @@
+//! The zenoh key space, built in one place.
+//!
+//! ```text
+//! follow/<robot>/stereo              StereoFrame        robot-agent -> perception-server
+//! follow/<robot>/target              TargetEstimate     perception-server -> robot-agent
+//! follow/<robot>/status              RobotStatus        robot-agent, 10 Hz
+//! follow/<robot>/cmd                 Command            operators -> robot-agent, perception-server
+//! follow/<robot>/telemetry/<node>    Telemetry          every node, ~1 Hz
+//! follow/<robot>/alive/<node>        liveliness token   every node
+//! ```
+
+use std::fmt;
+
+/// Root of every key.
+pub const ROOT: &str = "follow";
+
+/// Why a robot or node name cannot be used in a key.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("invalid {what} {name:?}: use 1-64 characters from [A-Za-z0-9_-]")]
+pub struct InvalidName {
+    /// `robot id` or `node name`.
+    pub what: &'static str,
+    /// The rejected name.
+    pub name: String,
+}
+
+/// Checks a robot id or node name: one key chunk, no wildcards or separators.
+pub fn validate_name(what: &'static str, name: &str) -> Result<(), InvalidName> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(InvalidName {
+            what,
+            name: name.to_string(),
+        })
+    }
+}
+
+/// The keys of one robot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotKeys {
+    robot_id: String,
+}
+
+impl RobotKeys {
+    /// Keys for `robot_id`, which must be a valid key chunk.
+    pub fn new(robot_id: &str) -> Result<Self, InvalidName> {
+        validate_name("robot id", robot_id)?;
+        Ok(Self {
+            robot_id: robot_id.to_string(),
+        })
+    }
+
+    /// The robot id.
+    pub fn robot_id(&self) -> &str {
+        &self.robot_id
+    }
+
+    fn key(&self, leaf: impl fmt::Display) -> String {
+        format!("{ROOT}/{}/{leaf}", self.robot_id)
+    }
+
+    /// `follow/<robot>/stereo`
+    pub fn stereo(&self) -> String {
+        self.key("stereo")
+    }
+    /// `follow/<robot>/target`
+    pub fn target(&self) -> String {
+        self.key("target")
+    }
+    /// `follow/<robot>/status`
+    pub fn status(&self) -> String {
+        self.key("status")
+    }
+    /// `follow/<robot>/cmd`
+    pub fn cmd(&self) -> String {
+        self.key("cmd")
+    }
+    /// `follow/<robot>/telemetry/<node>`
+    pub fn telemetry(&self, node: &str) -> Result<String, InvalidName> {
+        validate_name("node name", node)?;
+        Ok(self.key(format_args!("telemetry/{node}")))
+    }
+    /// `follow/<robot>/alive/<node>`
+    pub fn alive(&self, node: &str) -> Result<String, InvalidName> {
+        validate_name("node name", node)?;
+        Ok(self.key(format_args!("alive/{node}")))
+    }
+}
+
+/// `follow/*/stereo`: stereo frames of every robot (the server subscribes to this).
+pub fn all_stereo() -> String {
+    format!("{ROOT}/*/stereo")
+}
+
+/// `follow/*/alive/<node>`: liveliness of a node kind on every robot.
+pub fn all_alive(node: &str) -> String {
+    format!("{ROOT}/*/alive/{node}")
+}
+
+/// `follow/**`: everything.
+pub fn everything() -> String {
+    format!("{ROOT}/**")
+}
+
+/// The robot id in a key of our key space (`follow/<robot>/...`).
+pub fn robot_of(key: &str) -> Option<&str> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    let robot = rest.split('/').next()?;
+    validate_name("robot id", robot).ok().map(|()| robot)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_the_documented_layout() {
+        let keys = RobotKeys::new("p3at-1").unwrap();
+        assert_eq!(keys.stereo(), "follow/p3at-1/stereo");
+        assert_eq!(keys.target(), "follow/p3at-1/target");
+        assert_eq!(keys.status(), "follow/p3at-1/status");
+        assert_eq!(keys.cmd(), "follow/p3at-1/cmd");
+        assert_eq!(
+            keys.telemetry("robot-agent").unwrap(),
+            "follow/p3at-1/telemetry/robot-agent"
+        );
+        assert_eq!(
+            keys.alive("perception-server").unwrap(),
+            "follow/p3at-1/alive/perception-server"
+        );
+    }
+
+    #[test]
+    fn names_with_wildcards_or_separators_are_refused() {
+        for bad in ["", "a/b", "*", "**", "a b", "é", &"x".repeat(65)] {
+            assert!(RobotKeys::new(bad).is_err(), "{bad:?} accepted");
+        }
+        let keys = RobotKeys::new("r1").unwrap();
+        assert!(keys.alive("a/b").is_err());
+    }
+
+    #[test]
+    fn robot_is_recovered_from_a_key() {
+        assert_eq!(robot_of("follow/r7/stereo"), Some("r7"));
+        assert_eq!(robot_of("follow/r7"), Some("r7"));
+        assert_eq!(robot_of("other/r7/stereo"), None);
+        assert_eq!(robot_of("followx/r7/stereo"), None);
+    }
+}

@@ -1,0 +1,28 @@
+//! The plain message crate of stereo-follow.
+//!
+//! Everything the robot agent and the perception server must agree on lives
+//! here and nowhere else: the wire messages and their envelope ([`wire`]),
+//! the zenoh key space ([`keys`]), configuration loading ([`config`]) and the
+//! stereo rig geometry ([`geometry`]). The crate does no I/O of its own; the
+//! zenoh session helper ([`session`]) sits behind the `zenoh` feature so that
+//! pure-logic crates and tools can use the messages without a network stack.
+#![deny(missing_docs)]
+
+pub mod config;
+pub mod geometry;
+pub mod keys;
+#[cfg(feature = "zenoh")]
+pub mod session;
+pub mod wire;
+
+/// Nanoseconds since the Unix epoch on this machine's wall clock.
+///
+/// Capture times travel in this unit; both nodes are expected to run NTP/PTP
+/// (the skew between robot and server clocks only affects reported latency,
+/// never geometry, which uses the robot's own stamps).
+pub fn unix_time_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
+}

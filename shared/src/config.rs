@@ -176,8 +176,9 @@ impl Validate for RigConfig {
     }
 }
 
-/// How a node joins the zenoh network.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// How a node joins the zenoh network. The default is a peer that neither
+/// listens nor connects, with multicast scouting off.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohSettings {
     /// A zenoh JSON5 config file; when set, the fields below are applied on top of it.
@@ -191,18 +192,6 @@ pub struct ZenohSettings {
     /// Multicast scouting. Off by default: on a shared robot network it
     /// auto-connects to every zenoh node it finds.
     pub multicast_scouting: bool,
-}
-
-impl Default for ZenohSettings {
-    fn default() -> Self {
-        Self {
-            config_file: None,
-            mode: None,
-            listen: Vec::new(),
-            connect: Vec::new(),
-            multicast_scouting: false,
-        }
-    }
 }
 
 impl ZenohSettings {

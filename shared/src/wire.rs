@@ -763,7 +763,7 @@ mod tests {
         let bytes = encode(m);
         let back: M = decode(&bytes).unwrap();
         assert_eq!(encode(&back), bytes);
-        assert!(matches!(AnyMessage::decode(&bytes), Ok(_)));
+        assert!(AnyMessage::decode(&bytes).is_ok());
     }
 
     proptest! {

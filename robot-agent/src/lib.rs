@@ -5,4 +5,5 @@
 //! Pioneer motion. Pure logic (packets, control) lives in modules without I/O;
 //! the serial port, cameras and zenoh sit at the edges.
 
+pub mod arcos;
 pub mod tap;

@@ -11,6 +11,7 @@
 pub mod config;
 pub mod geometry;
 pub mod keys;
+pub mod pairing;
 #[cfg(feature = "zenoh")]
 pub mod session;
 pub mod wire;

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Runs every check and test of the workspace: setup (idempotent), rustfmt,
+# clippy with warnings as errors, the binaries the end-to-end tests spawn,
+# then `cargo test` (unit, property, integration and end-to-end tests).
+# Runs from any directory. Tests build in the dev profile (opt-level 1; see
+# docs/setup.md for why not release).
+set -Eeuo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+
+STAGE="setup"
+trap 'echo "test: FAILED at stage \"$STAGE\"" >&2' ERR
+T0=$SECONDS
+
+stage() {
+    STAGE="$1"
+    shift
+    local t=$SECONDS
+    echo "test: ==> $*"
+    "$@"
+    echo "test: <== $STAGE ok ($((SECONDS - t)) s)"
+}
+
+stage setup bash deploy/setup.sh
+[[ -x $HOME/.cargo/bin/cargo ]] && export PATH="$HOME/.cargo/bin:$PATH"
+if [[ ${CI:-} == true ]]; then
+    # A one-shot build in a fresh clone gains nothing from incremental caches.
+    export CARGO_INCREMENTAL=0
+    export CARGO_TERM_COLOR=never
+fi
+
+stage fmt cargo fmt --all -- --check
+stage clippy cargo clippy --workspace --all-targets -- -D warnings
+# End-to-end tests spawn the real binaries of other packages, which
+# `cargo test` alone does not build.
+stage build cargo build --workspace --bins
+stage test cargo test --workspace
+
+echo "test: all stages passed ($((SECONDS - T0)) s in all)"

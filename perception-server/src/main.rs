@@ -1,14 +1,17 @@
 //! `perception-server`: thin command-line wiring over the `perception_server` library.
 
+use std::io::Write;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use perception_server::commands;
+use perception_server::detect::{self, DetectArgs};
 
 #[derive(Debug, Parser)]
 #[command(
     name = "perception-server",
     version,
-    about = "stereo-follow's offboard perception"
+    about = "stereo-follow's offboard perception: pose, identification, stereo fusion"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -17,20 +20,60 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Print the build's wire schema version.
-    Version,
+    /// Find people in one image or video frame (`VIDEO:FRAME_INDEX`).
+    Detect(DetectArgs),
+    /// Make a target template from one person in an image.
+    Enroll(commands::enroll::Args),
+    /// Compare every person in an image with a template.
+    Identify(commands::identify::Args),
+    /// Range and bearing of the target in one stereo pair.
+    Locate(commands::locate::Args),
+    /// Stereo calibration from chessboard pairs.
+    Calibrate(commands::calibrate::Args),
+    /// Serve robots over zenoh: stereo frames in, target estimates out.
+    Run(commands::run::Args),
+    /// Per-stage benchmark against the peer pipeline.
+    Bench(commands::bench::Args),
 }
 
 fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
-    match cli.command {
-        Command::Version => {
-            println!(
-                "perception-server {} (wire schema v{})",
-                env!("CARGO_PKG_VERSION"),
-                sf_shared::wire::SCHEMA_VERSION
-            );
-            ExitCode::SUCCESS
+    let (name, result) = match cli.command {
+        Command::Detect(args) => (
+            "detect",
+            detect::run(&args)
+                .map_err(anyhow::Error::from)
+                .and_then(print_line),
+        ),
+        Command::Enroll(args) => ("enroll", commands::enroll::run(args)),
+        Command::Identify(args) => ("identify", commands::identify::run(args)),
+        Command::Locate(args) => ("locate", commands::locate::run(args)),
+        Command::Calibrate(args) => ("calibrate", commands::calibrate::run(args)),
+        Command::Run(args) => ("run", commands::run::run(args)),
+        Command::Bench(args) => ("bench", commands::bench::run(args)),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("perception-server {name}: {err:#}");
+            ExitCode::from(2)
         }
+    }
+}
+
+/// Prints a command's result; a reader that stops early (`| head`) is not an error.
+fn print_line(text: String) -> anyhow::Result<()> {
+    match writeln!(std::io::stdout(), "{text}") {
+        Err(err) if err.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::from(err).context("cannot write the result"))
+        }
+        _ => Ok(()),
     }
 }

@@ -37,6 +37,12 @@ enum Command {
         #[arg(long)]
         count: Option<u64>,
     },
+    /// A simulated Pioneer 3-AT speaking ARCOS on a pseudo-terminal.
+    PioneerSim(robot_agent::commands::pioneer_sim::Args),
+    /// Manual test tool: drive the robot at a fixed speed for a while, printing SIPs.
+    Drive(robot_agent::commands::drive::Args),
+    /// The agent: capture, stream, follow.
+    Run(robot_agent::commands::run::Args),
 }
 
 fn main() -> ExitCode {
@@ -105,5 +111,8 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::PioneerSim(args) => robot_agent::commands::pioneer_sim::run(args).await,
+        Command::Drive(args) => robot_agent::commands::drive::run(args).await,
+        Command::Run(args) => robot_agent::commands::run::run(args).await,
     }
 }

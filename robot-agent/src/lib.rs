@@ -6,4 +6,5 @@
 //! the serial port, cameras and zenoh sit at the edges.
 
 pub mod arcos;
+pub mod control;
 pub mod tap;

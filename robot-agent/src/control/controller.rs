@@ -1,0 +1,671 @@
+//! The follow controller: a state machine over operator intent and safety
+//! conditions, and the two PID loops that turn a target into a velocity.
+//!
+//! ```text
+//!            StartFollowing                 (any state) EStop
+//!   Idle ───────────────────► engaged ────────────────────────► EStopped
+//!    ▲   ◄─────────────────── │   │                               │
+//!    │      StopFollowing     │   │                               │ ClearEStop
+//!    └────────────────────────┼───┼───────────────────────────────┘
+//!                             ▼   ▼
+//!   engaged is shown as one of, checked in this order each tick:
+//!     SafetyStop(LinkDown)        serial link to the base is down      zero at once
+//!     SafetyStop(HardwareEStop)   the robot's e-stop button is pressed zero at once
+//!     SafetyStop(Stall|Bumper)    latched until the next StartFollowing zero at once
+//!     SafetyStop(ServerLost)      perception server's token gone       zero at once
+//!     SafetyStop(NoFreshEstimate) no estimate for estimate_timeout_s   zero (after the ramp)
+//!     Searching                   the tracker reports the target lost  decelerate, optional turn
+//!     Following                   PID on range and bearing
+//! ```
+//!
+//! The speed limit ramps down with the age of the newest estimate (full
+//! until `estimate_slowdown_after_s`, zero at `estimate_timeout_s`), so the
+//! robot is already slowing when the perception results falter and is
+//! commanded to zero by the time they count as stale. That cap, and the
+//! configured maxima, are applied last, after the acceleration limits: they
+//! are never exceeded.
+
+use serde::Serialize;
+use sf_shared::wire::{CommandAction, ControllerState, Pose2D, TargetEstimate, TrackState, Twist2D};
+
+use super::config::FollowConfig;
+use super::limits::slew;
+use super::odometry::{compose, reexpress_point, PoseHistory};
+use super::pid::Pid;
+
+const NS_PER_S: f64 = 1e9;
+/// Odometry kept for latency compensation.
+const HISTORY_SPAN_NS: u64 = 5_000_000_000;
+/// Longest extrapolation of the newest odometry sample to "now".
+const MAX_EXTRAPOLATION_S: f64 = 0.3;
+/// Longest step the loops integrate over (a stalled caller must not produce one huge step).
+const MAX_STEP_S: f64 = 0.25;
+/// Leave turn-in-place once |bearing| falls below this fraction of the threshold.
+const TURN_IN_PLACE_EXIT: f64 = 0.7;
+/// Estimates stamped further than this in the future are refused (clock trouble).
+const MAX_FUTURE_CAPTURE_NS: u64 = 500_000_000;
+
+/// What the base reports: odometry and safety flags, stamped on arrival.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BaseFeedback {
+    /// When the status arrived, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    /// Odometry pose.
+    pub pose: Pose2D,
+    /// Measured velocity.
+    pub velocity: Twist2D,
+    /// Left wheels stalled.
+    pub stall_left: bool,
+    /// Right wheels stalled.
+    pub stall_right: bool,
+    /// Bumper bits (front in the low byte, rear in the high byte), 0 = none pressed.
+    pub bumpers: u16,
+    /// Motors enabled on the microcontroller.
+    pub motors_enabled: bool,
+    /// The robot's own e-stop is pressed.
+    pub hardware_estop: bool,
+    /// Battery voltage, volts.
+    pub battery_v: f64,
+}
+
+/// Why the controller is not following.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// No fresh target estimate within `estimate_timeout_s`.
+    NoFreshEstimate,
+    /// The perception server's liveliness token disappeared.
+    ServerLost,
+    /// The serial link to the base is down.
+    LinkDown,
+    /// A wheel stalled (latched until the next StartFollowing).
+    Stall,
+    /// A bumper was pressed (latched until the next StartFollowing).
+    Bumper,
+    /// The robot's own e-stop button is pressed.
+    HardwareEStop,
+    /// An operator e-stop (latched until cleared).
+    OperatorEStop,
+}
+
+/// Why an estimate was not used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EstimateRejected {
+    /// Range or bearing is not a finite, positive measurement.
+    #[error("estimate {sequence}: range {range_m} m / bearing {bearing_rad} rad is not a usable measurement")]
+    Invalid {
+        /// Frame sequence.
+        sequence: u64,
+        /// Range.
+        range_m: f64,
+        /// Bearing.
+        bearing_rad: f64,
+    },
+    /// Captured too long ago to act on.
+    #[error("estimate {sequence}: frame captured {latency_s:.3} s ago, limit {limit_s} s")]
+    TooOld {
+        /// Frame sequence.
+        sequence: u64,
+        /// Capture-to-now delay.
+        latency_s: f64,
+        /// The configured limit.
+        limit_s: f64,
+    },
+    /// Capture time ahead of this clock.
+    #[error("estimate {sequence}: capture time {ahead_s:.3} s in the future (clock skew?)")]
+    FromTheFuture {
+        /// Frame sequence.
+        sequence: u64,
+        /// How far ahead.
+        ahead_s: f64,
+    },
+    /// Older than an estimate already used.
+    #[error("estimate {sequence}: older than frame {newest} already used")]
+    OutOfOrder {
+        /// Frame sequence.
+        sequence: u64,
+        /// The newest sequence used.
+        newest: u64,
+    },
+}
+
+/// What an operator command did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CommandOutcome {
+    /// Applied.
+    Applied,
+    /// Refused, with the reason for the log.
+    Refused(&'static str),
+    /// Not a controller command (for example target enrolment).
+    NotForController,
+}
+
+/// The target as the controller acts on it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TargetView {
+    /// Distance now, metres.
+    pub range_m: f64,
+    /// Bearing now, radians, positive left.
+    pub bearing_rad: f64,
+    /// Range at capture time, metres (before compensation).
+    pub measured_range_m: f64,
+    /// Bearing at capture time, radians.
+    pub measured_bearing_rad: f64,
+    /// Capture to now, seconds.
+    pub latency_s: f64,
+    /// Whether odometry covered the capture time.
+    pub compensated: bool,
+}
+
+/// The result of one control tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ControlOutput {
+    /// Velocity to command.
+    pub command: Twist2D,
+    /// Controller state to report.
+    pub state: ControllerState,
+    /// Why it is stopped, where it is.
+    pub reason: Option<StopReason>,
+    /// The target it acted on, while following.
+    pub target: Option<TargetView>,
+    /// Speed limit in force this tick (ramps down with estimate age), m/s.
+    pub speed_cap_m_per_s: f64,
+}
+
+/// Counters for telemetry.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct ControllerStats {
+    /// Estimates used.
+    pub estimates_accepted: u64,
+    /// Estimates refused (any reason).
+    pub estimates_rejected: u64,
+    /// Control ticks.
+    pub steps: u64,
+    /// Safety stops entered (transitions into SafetyStop).
+    pub safety_stops: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Engagement {
+    Idle,
+    Engaged,
+    EStopped,
+}
+
+#[derive(Debug, Clone)]
+struct Received {
+    estimate: TargetEstimate,
+    received_ns: u64,
+}
+
+/// The follow controller. Feed it inputs as they arrive, call [`step`](Self::step) every tick.
+#[derive(Debug, Clone)]
+pub struct FollowController {
+    cfg: FollowConfig,
+    engagement: Engagement,
+    engaged_at_ns: u64,
+    latched: Option<StopReason>,
+    link_up: bool,
+    server_alive: bool,
+    hardware_estop: bool,
+    latest: Option<Received>,
+    history: PoseHistory,
+    measured_velocity: Twist2D,
+    range_pid: Pid,
+    bearing_pid: Pid,
+    command: Twist2D,
+    last_step_ns: Option<u64>,
+    turning_in_place: bool,
+    last_bearing_sign: f64,
+    last_state: ControllerState,
+    stats: ControllerStats,
+}
+
+impl FollowController {
+    /// A controller at rest (idle), with the link assumed down until the
+    /// first feedback and the server unseen.
+    pub fn new(cfg: FollowConfig) -> Self {
+        Self {
+            range_pid: Pid::new(cfg.range_pid.clone()),
+            bearing_pid: Pid::new(cfg.bearing_pid.clone()),
+            cfg,
+            engagement: Engagement::Idle,
+            engaged_at_ns: 0,
+            latched: None,
+            link_up: false,
+            server_alive: false,
+            hardware_estop: false,
+            latest: None,
+            history: PoseHistory::new(HISTORY_SPAN_NS),
+            measured_velocity: Twist2D::default(),
+            command: Twist2D::default(),
+            last_step_ns: None,
+            turning_in_place: false,
+            last_bearing_sign: 1.0,
+            last_state: ControllerState::Idle,
+            stats: ControllerStats::default(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FollowConfig {
+        &self.cfg
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> ControllerStats {
+        self.stats
+    }
+
+    /// The last commanded velocity.
+    pub fn command(&self) -> Twist2D {
+        self.command
+    }
+
+    /// The state reported by the last step.
+    pub fn state(&self) -> ControllerState {
+        self.last_state
+    }
+
+    /// Applies an operator command.
+    pub fn on_command(&mut self, action: &CommandAction, now_ns: u64) -> CommandOutcome {
+        match action {
+            CommandAction::EStop => {
+                self.engagement = Engagement::EStopped;
+                self.command = Twist2D::default();
+                self.reset_loops();
+                CommandOutcome::Applied
+            }
+            CommandAction::ClearEStop => {
+                if self.engagement == Engagement::EStopped {
+                    self.engagement = Engagement::Idle;
+                    CommandOutcome::Applied
+                } else {
+                    CommandOutcome::Refused("no e-stop to clear")
+                }
+            }
+            CommandAction::StartFollowing => {
+                if self.engagement == Engagement::EStopped {
+                    return CommandOutcome::Refused("e-stop is latched: clear it first");
+                }
+                self.engagement = Engagement::Engaged;
+                self.engaged_at_ns = now_ns;
+                // A fresh start acknowledges a stall or bump; if the condition
+                // persists the next feedback latches it again.
+                self.latched = None;
+                self.reset_loops();
+                CommandOutcome::Applied
+            }
+            CommandAction::StopFollowing => {
+                if self.engagement == Engagement::Engaged {
+                    self.engagement = Engagement::Idle;
+                }
+                self.reset_loops();
+                CommandOutcome::Applied
+            }
+            CommandAction::EnrollTarget { .. } => CommandOutcome::NotForController,
+        }
+    }
+
+    /// Takes a target estimate received at `received_ns`.
+    pub fn on_estimate(
+        &mut self,
+        estimate: TargetEstimate,
+        received_ns: u64,
+    ) -> Result<(), EstimateRejected> {
+        let result = self.check_estimate(&estimate, received_ns);
+        match result {
+            Ok(()) => {
+                self.stats.estimates_accepted += 1;
+                if has_position(estimate.state) && estimate.bearing_rad != 0.0 {
+                    self.last_bearing_sign = estimate.bearing_rad.signum();
+                }
+                self.latest = Some(Received {
+                    estimate,
+                    received_ns,
+                });
+            }
+            Err(_) => self.stats.estimates_rejected += 1,
+        }
+        result
+    }
+
+    fn check_estimate(&self, e: &TargetEstimate, received_ns: u64) -> Result<(), EstimateRejected> {
+        let sequence = e.frame_sequence;
+        if let Some(latest) = &self.latest {
+            if sequence < latest.estimate.frame_sequence {
+                return Err(EstimateRejected::OutOfOrder {
+                    sequence,
+                    newest: latest.estimate.frame_sequence,
+                });
+            }
+        }
+        if e.capture_ns > received_ns.saturating_add(MAX_FUTURE_CAPTURE_NS) {
+            return Err(EstimateRejected::FromTheFuture {
+                sequence,
+                ahead_s: (e.capture_ns - received_ns) as f64 / NS_PER_S,
+            });
+        }
+        let latency_s = received_ns.saturating_sub(e.capture_ns) as f64 / NS_PER_S;
+        if latency_s > self.cfg.max_estimate_latency_s {
+            return Err(EstimateRejected::TooOld {
+                sequence,
+                latency_s,
+                limit_s: self.cfg.max_estimate_latency_s,
+            });
+        }
+        let usable = e.range_m.is_finite()
+            && e.range_m > 0.0
+            && e.bearing_rad.is_finite()
+            && e.bearing_rad.abs() < std::f64::consts::FRAC_PI_2;
+        if has_position(e.state) && !usable {
+            return Err(EstimateRejected::Invalid {
+                sequence,
+                range_m: e.range_m,
+                bearing_rad: e.bearing_rad,
+            });
+        }
+        Ok(())
+    }
+
+    /// The perception server's liveliness token appeared (`true`) or vanished.
+    pub fn on_server_liveliness(&mut self, alive: bool) {
+        self.server_alive = alive;
+    }
+
+    /// Takes a status from the base: odometry and safety flags.
+    pub fn on_feedback(&mut self, feedback: &BaseFeedback) {
+        self.link_up = true;
+        self.history.push(feedback.stamp_ns, feedback.pose);
+        self.measured_velocity = feedback.velocity;
+        self.hardware_estop = feedback.hardware_estop;
+        if self.engagement == Engagement::Engaged && self.latched.is_none() {
+            if feedback.stall_left || feedback.stall_right {
+                self.latched = Some(StopReason::Stall);
+            } else if feedback.bumpers != 0 {
+                self.latched = Some(StopReason::Bumper);
+            }
+        }
+    }
+
+    /// The serial link to the base went down: odometry restarts after a
+    /// reconnection, so the history is dropped.
+    pub fn on_link_lost(&mut self) {
+        self.link_up = false;
+        self.history.clear();
+    }
+
+    fn reset_loops(&mut self) {
+        self.range_pid.reset();
+        self.bearing_pid.reset();
+        self.turning_in_place = false;
+    }
+
+    fn stop_now(&mut self, state: ControllerState, reason: Option<StopReason>) -> ControlOutput {
+        self.command = Twist2D::default();
+        self.reset_loops();
+        self.finish(state, reason, None, 0.0)
+    }
+
+    fn finish(
+        &mut self,
+        state: ControllerState,
+        reason: Option<StopReason>,
+        target: Option<TargetView>,
+        speed_cap_m_per_s: f64,
+    ) -> ControlOutput {
+        if state == ControllerState::SafetyStop && self.last_state != ControllerState::SafetyStop {
+            self.stats.safety_stops += 1;
+        }
+        self.last_state = state;
+        ControlOutput {
+            command: self.command,
+            state,
+            reason,
+            target,
+            speed_cap_m_per_s,
+        }
+    }
+
+    /// One control tick at `now_ns`: the velocity to command and the state.
+    pub fn step(&mut self, now_ns: u64) -> ControlOutput {
+        self.stats.steps += 1;
+        let dt_s = match self.last_step_ns {
+            Some(last) if now_ns > last => ((now_ns - last) as f64 / NS_PER_S).min(MAX_STEP_S),
+            _ => 0.0,
+        };
+        self.last_step_ns = Some(now_ns);
+
+        match self.engagement {
+            Engagement::EStopped => {
+                return self.stop_now(ControllerState::EStopped, Some(StopReason::OperatorEStop))
+            }
+            Engagement::Idle => return self.stop_now(ControllerState::Idle, None),
+            Engagement::Engaged => {}
+        }
+        if !self.link_up {
+            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::LinkDown));
+        }
+        if self.hardware_estop {
+            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::HardwareEStop));
+        }
+        if let Some(reason) = self.latched {
+            return self.stop_now(ControllerState::SafetyStop, Some(reason));
+        }
+        if self.cfg.require_server_liveliness && !self.server_alive {
+            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::ServerLost));
+        }
+
+        let timeout_ns = (self.cfg.estimate_timeout_s * NS_PER_S) as u64;
+        let fresh = self
+            .latest
+            .as_ref()
+            .filter(|r| now_ns.saturating_sub(r.received_ns) < timeout_ns)
+            .cloned();
+        let Some(received) = fresh else {
+            // Nothing fresh. Right after a start that is "waiting for the
+            // target"; later it is a safety stop.
+            if now_ns.saturating_sub(self.engaged_at_ns) < timeout_ns {
+                return self.stop_now(ControllerState::Searching, None);
+            }
+            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::NoFreshEstimate));
+        };
+        let age_s = now_ns.saturating_sub(received.received_ns) as f64 / NS_PER_S;
+        let cap_scale = self.age_scale(age_s);
+        let linear_cap = self.cfg.max_linear_m_per_s * cap_scale;
+        let angular_cap = self.cfg.max_angular_rad_per_s * cap_scale;
+
+        if !has_position(received.estimate.state) {
+            // Searching: stop advancing, optionally turn towards where the target was last seen.
+            self.range_pid.reset();
+            self.bearing_pid.reset();
+            let turn = self.cfg.search_turn_rad_per_s * self.last_bearing_sign;
+            self.apply(0.0, turn, dt_s, linear_cap, 0.0, angular_cap);
+            return self.finish(ControllerState::Searching, None, None, linear_cap);
+        }
+
+        let target = self.target_now(&received.estimate, now_ns);
+        let closer_than_target = target.range_m < self.cfg.target_distance_m;
+
+        // Turn in place with hysteresis when the bearing is large.
+        let threshold = self.cfg.turn_in_place_rad;
+        if target.bearing_rad.abs() > threshold {
+            self.turning_in_place = true;
+        } else if target.bearing_rad.abs() < threshold * TURN_IN_PLACE_EXIT {
+            self.turning_in_place = false;
+        }
+
+        // Hard cap: never forward towards a person closer than the target
+        // distance. Turning in place only sets the forward target to zero, so
+        // the robot decelerates into the turn instead of braking hard.
+        let hard_forward_max = if closer_than_target { 0.0 } else { linear_cap };
+        let forward_max = if self.turning_in_place {
+            0.0
+        } else {
+            hard_forward_max
+        };
+        let reverse_max = if self.cfg.allow_reverse && !self.turning_in_place {
+            self.cfg.max_reverse_m_per_s.min(linear_cap)
+        } else {
+            0.0
+        };
+
+        let range_error = dead_band(
+            target.range_m - self.cfg.target_distance_m,
+            self.cfg.range_dead_band_m,
+        ) * self.forward_gain_scale(received.estimate.sigma_range_m);
+        let linear_target = if forward_max == 0.0 && reverse_max == 0.0 {
+            self.range_pid.reset();
+            0.0
+        } else {
+            self.range_pid
+                .update(range_error, dt_s, -reverse_max, forward_max)
+        };
+        let bearing_error = dead_band(target.bearing_rad, self.cfg.bearing_dead_band_rad);
+        let angular_target = self
+            .bearing_pid
+            .update(bearing_error, dt_s, -angular_cap, angular_cap);
+
+        self.apply(
+            linear_target,
+            angular_target,
+            dt_s,
+            hard_forward_max,
+            reverse_max,
+            angular_cap,
+        );
+        self.finish(ControllerState::Following, None, Some(target), linear_cap)
+    }
+
+    /// Slews towards the targets, then enforces the hard limits.
+    fn apply(
+        &mut self,
+        linear_target: f64,
+        angular_target: f64,
+        dt_s: f64,
+        forward_max: f64,
+        reverse_max: f64,
+        angular_cap: f64,
+    ) {
+        let linear = slew(
+            self.command.linear_m_per_s,
+            linear_target,
+            self.cfg.linear_accel_m_per_s2,
+            self.cfg.linear_decel_m_per_s2,
+            dt_s,
+        );
+        let angular = slew(
+            self.command.angular_rad_per_s,
+            angular_target,
+            self.cfg.angular_accel_rad_per_s2,
+            self.cfg.angular_accel_rad_per_s2,
+            dt_s,
+        );
+        // The hard limits win over the acceleration limits.
+        let forward_max = forward_max.min(self.cfg.max_linear_m_per_s).max(0.0);
+        let reverse_max = reverse_max.min(self.cfg.max_reverse_m_per_s).max(0.0);
+        let angular_cap = angular_cap.min(self.cfg.max_angular_rad_per_s).max(0.0);
+        self.command = Twist2D {
+            linear_m_per_s: linear.clamp(-reverse_max, forward_max),
+            angular_rad_per_s: angular.clamp(-angular_cap, angular_cap),
+        };
+    }
+
+    /// 1 while the newest estimate is younger than the slowdown age, falling
+    /// linearly to 0 at the timeout.
+    fn age_scale(&self, age_s: f64) -> f64 {
+        let start = self.cfg.estimate_slowdown_after_s;
+        let end = self.cfg.estimate_timeout_s;
+        if age_s <= start {
+            1.0
+        } else if age_s >= end || end <= start {
+            0.0
+        } else {
+            1.0 - (age_s - start) / (end - start)
+        }
+    }
+
+    /// Softer forward gain for an uncertain range.
+    fn forward_gain_scale(&self, sigma_range_m: f64) -> f64 {
+        let sigma = if sigma_range_m.is_finite() {
+            sigma_range_m.abs()
+        } else {
+            f64::INFINITY
+        };
+        let ratio = sigma / self.cfg.sigma_range_soft_m;
+        (1.0 / (1.0 + ratio * ratio)).max(self.cfg.min_forward_gain_scale)
+    }
+
+    /// The target in the robot's frame now.
+    fn target_now(&self, e: &TargetEstimate, now_ns: u64) -> TargetView {
+        let x_capture = e.range_m + self.cfg.camera_forward_offset_m;
+        let y_capture = e.range_m * e.bearing_rad.tan();
+        let latency_s = now_ns.saturating_sub(e.capture_ns) as f64 / NS_PER_S;
+        let measured = TargetView {
+            range_m: x_capture.hypot(y_capture),
+            bearing_rad: y_capture.atan2(x_capture),
+            measured_range_m: e.range_m,
+            measured_bearing_rad: e.bearing_rad,
+            latency_s,
+            compensated: false,
+        };
+        if !self.cfg.latency_compensation {
+            return measured;
+        }
+        let Some((latest_ns, latest_pose)) = self.history.latest() else {
+            return measured;
+        };
+        let then = match self.history.pose_at(e.capture_ns) {
+            Some(pose) => pose,
+            // Captured after the newest odometry sample: no motion known since.
+            None if e.capture_ns > latest_ns => latest_pose,
+            // Older than the history: cannot compensate honestly.
+            None => return measured,
+        };
+        let now = self.extrapolate(latest_ns, latest_pose, now_ns);
+        let (x, y) = reexpress_point(&then, &now, x_capture, y_capture);
+        TargetView {
+            range_m: x.hypot(y),
+            bearing_rad: y.atan2(x),
+            compensated: true,
+            ..measured
+        }
+    }
+
+    /// The newest odometry pose moved on to `now_ns` with the measured velocity.
+    fn extrapolate(&self, stamp_ns: u64, pose: Pose2D, now_ns: u64) -> Pose2D {
+        let dt_s = (now_ns.saturating_sub(stamp_ns) as f64 / NS_PER_S).min(MAX_EXTRAPOLATION_S);
+        let v = self.measured_velocity.linear_m_per_s;
+        let w = self.measured_velocity.angular_rad_per_s;
+        if dt_s <= 0.0 || !v.is_finite() || !w.is_finite() {
+            return pose;
+        }
+        let half_turn = w * dt_s / 2.0;
+        compose(
+            &pose,
+            &Pose2D {
+                x_m: v * dt_s * half_turn.cos(),
+                y_m: v * dt_s * half_turn.sin(),
+                theta_rad: w * dt_s,
+            },
+        )
+    }
+}
+
+/// Whether a tracker state carries a position to follow.
+fn has_position(state: TrackState) -> bool {
+    matches!(state, TrackState::Tracking | TrackState::Coasting)
+}
+
+/// Zero inside `±band`, shifted by the band outside it (continuous).
+fn dead_band(error: f64, band: f64) -> f64 {
+    if error.abs() <= band {
+        0.0
+    } else {
+        error - band * error.signum()
+    }
+}
+
+#[cfg(test)]
+#[path = "controller_tests.rs"]
+mod tests;

@@ -1,0 +1,28 @@
+//! Follow control: pure logic, no I/O, clocked by its caller.
+//!
+//! The agent feeds the [`FollowController`] what it learns (operator
+//! commands, target estimates, the perception server's liveliness, odometry
+//! and safety flags from the base) and asks it, once per control tick, for
+//! the velocity to command. Every input carries its own time in nanoseconds
+//! since the Unix epoch, so tests drive the controller with a scripted clock.
+//!
+//! Layers, each with its own unit tests:
+//! - [`pid`]: one PID loop with output limits and anti-windup;
+//! - [`odometry`]: 2-D rigid transforms and a short pose history, which is
+//!   what moves a target seen at capture time into the robot's frame now
+//!   (latency compensation);
+//! - [`limits`]: acceleration (slew) limiting;
+//! - [`controller`]: the state machine (idle, following, searching, safety
+//!   stop, e-stop) and the safety rules;
+//! - [`config`]: gains, limits and timeouts, validated with the key named.
+
+pub mod config;
+pub mod controller;
+pub mod limits;
+pub mod odometry;
+pub mod pid;
+
+pub use config::{FollowConfig, PidGains};
+pub use controller::{BaseFeedback, ControlOutput, FollowController, StopReason};
+pub use odometry::PoseHistory;
+pub use pid::Pid;

@@ -2,13 +2,15 @@
 //! halves again on the server.
 //!
 //! zenoh sends a message of up to one batch (64 KB) as a unit; anything
-//! larger is fragmented, and on a lossy or congested link one lost fragment
-//! loses the whole message (`shared/facts/zenoh-1x.md` §7.4). The publisher
-//! therefore sends a pair as one [`StereoFrame`] only while its encoded size
-//! stays within a budget well below the batch ([`DEFAULT_MAX_MESSAGE_BYTES`]);
-//! otherwise it sends a `Left` and a `Right` half with the same sequence
-//! number ([`encode_for_transport`]). The measurement behind the default is in
-//! `docs/transport.md`.
+//! larger is fragmented, and on a lossy link one lost fragment loses the whole
+//! message (`shared/facts/zenoh-1x.md` §7.4). Splitting a pair into a `Left`
+//! and a `Right` half with the same sequence number ([`encode_for_transport`]
+//! with a budget such as [`HALF_BATCH_BUDGET_BYTES`]) keeps each message
+//! inside one batch, but a pair still needs every IP packet of both halves:
+//! measured on a lossy link, halves delivered no more complete pairs than one
+//! message and left orphan halves behind (`docs/transport.md`). The default
+//! is therefore one message per pair ([`DEFAULT_MAX_MESSAGE_BYTES`] has no
+//! limit); the split stays available as a configured budget.
 //!
 //! The server feeds every received frame to a [`FramePairer`], which hands
 //! back complete pairs. It keeps at most a small window of incomplete halves
@@ -22,10 +24,15 @@ use std::collections::{BTreeMap, HashMap};
 
 use crate::wire::{self, StereoFrame, StereoImages};
 
-/// Largest encoded `StereoFrame` sent as one message: 48 KiB, a quarter
-/// below zenoh's 65 535-byte batch so that zenoh's own headers and a larger
-/// than usual JPEG never push it into fragmentation.
-pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 48 * 1024;
+/// Default budget for one encoded `StereoFrame`: none, a pair always goes as
+/// one message (the measurement in `docs/transport.md` found no gain in
+/// splitting).
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = usize::MAX;
+
+/// A budget that splits any pair which would not fit one zenoh batch: 48 KiB,
+/// a quarter below the 65 535-byte batch so that zenoh's own headers and a
+/// larger than usual JPEG never push a half into fragmentation.
+pub const HALF_BATCH_BUDGET_BYTES: usize = 48 * 1024;
 
 /// The payloads to publish for one captured pair, in order.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -446,9 +453,17 @@ mod tests {
     }
 
     #[test]
+    fn by_default_even_a_large_pair_goes_as_one_message() {
+        let frame = pair("r1", 7, 200_000);
+        let out = encode_for_transport(frame.clone(), DEFAULT_MAX_MESSAGE_BYTES);
+        assert!(matches!(out, Outgoing::Whole(_)));
+        assert_eq!(decode_all(&out), vec![frame]);
+    }
+
+    #[test]
     fn a_pair_within_budget_goes_as_one_message() {
         let frame = pair("r1", 7, 20_000);
-        let out = encode_for_transport(frame.clone(), DEFAULT_MAX_MESSAGE_BYTES);
+        let out = encode_for_transport(frame.clone(), HALF_BATCH_BUDGET_BYTES);
         assert!(matches!(out, Outgoing::Whole(_)));
         assert_eq!(decode_all(&out), vec![frame]);
     }
@@ -456,12 +471,12 @@ mod tests {
     #[test]
     fn a_pair_over_budget_goes_as_two_halves_that_pair_again() {
         let frame = pair("r1", 7, 30_000);
-        let out = encode_for_transport(frame.clone(), DEFAULT_MAX_MESSAGE_BYTES);
+        let out = encode_for_transport(frame.clone(), HALF_BATCH_BUDGET_BYTES);
         let Outgoing::Halves { left, right } = &out else {
             panic!("60 kB pair was not split: {out:?}");
         };
         assert!(
-            left.len() <= DEFAULT_MAX_MESSAGE_BYTES && right.len() <= DEFAULT_MAX_MESSAGE_BYTES
+            left.len() <= HALF_BATCH_BUDGET_BYTES && right.len() <= HALF_BATCH_BUDGET_BYTES
         );
         let frames = decode_all(&out);
         assert!(matches!(frames[0].images, StereoImages::Left(_)));
@@ -495,7 +510,7 @@ mod tests {
     #[test]
     fn the_default_budget_leaves_room_below_the_zenoh_batch() {
         // zenoh's batch is 65 535 bytes including its own headers.
-        const { assert!(DEFAULT_MAX_MESSAGE_BYTES + 8 * 1024 <= 65_535) };
+        const { assert!(HALF_BATCH_BUDGET_BYTES + 8 * 1024 <= 65_535) };
     }
 
     #[test]

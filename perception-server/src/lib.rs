@@ -1,4 +1,5 @@
 //! The perception server: finds people in each camera image, identifies the
 //! target, fuses the two views into range and bearing, and tracks it.
 
+pub mod ident;
 pub mod pose;

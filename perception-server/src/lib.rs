@@ -1,5 +1,6 @@
 //! The perception server: finds people in each camera image, identifies the
 //! target, fuses the two views into range and bearing, and tracks it.
 
-pub mod ident;
+pub mod fusion;
 pub mod pose;
+pub mod track;

@@ -7,4 +7,6 @@
 
 pub mod arcos;
 pub mod control;
+pub mod report;
+pub mod scene;
 pub mod tap;

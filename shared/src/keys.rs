@@ -7,7 +7,14 @@
 //! follow/<robot>/cmd                 Command            operators -> robot-agent, perception-server
 //! follow/<robot>/telemetry/<node>    Telemetry          every node, ~1 Hz
 //! follow/<robot>/alive/<node>        liveliness token   every node
+//! follow/<robot>/json/<stream...>    JSON view          beside every binary stream (see `tap`)
+//! follow/_servers/alive/<server>     liveliness token   every perception server (scale-out)
 //! ```
+//!
+//! The `json/` mirror keys carry the same messages as `application/json`, so
+//! taps nobody here wrote (zenoh-cli, the REST plugin) can read every stream:
+//! `zenoh subscribe -k 'follow/*/json/**' --decoder json`. Robot ids starting
+//! with `_` are reserved for fleet-wide keys such as `_servers`.
 
 use std::fmt;
 
@@ -48,9 +55,16 @@ pub struct RobotKeys {
 }
 
 impl RobotKeys {
-    /// Keys for `robot_id`, which must be a valid key chunk.
+    /// Keys for `robot_id`, which must be a valid key chunk not starting
+    /// with `_` (reserved for fleet-wide keys).
     pub fn new(robot_id: &str) -> Result<Self, InvalidName> {
         validate_name("robot id", robot_id)?;
+        if robot_id.starts_with('_') {
+            return Err(InvalidName {
+                what: "robot id",
+                name: robot_id.to_string(),
+            });
+        }
         Ok(Self {
             robot_id: robot_id.to_string(),
         })
@@ -91,6 +105,63 @@ impl RobotKeys {
         validate_name("node name", node)?;
         Ok(self.key(format_args!("alive/{node}")))
     }
+    /// `follow/<robot>/preview`: the perception server's annotated JPEG (`image/jpeg`).
+    pub fn preview(&self) -> String {
+        self.key("preview")
+    }
+    /// `follow/<robot>/json/**`: every JSON mirror of this robot.
+    pub fn json_all(&self) -> String {
+        self.key(format_args!("{JSON_CHUNK}/**"))
+    }
+}
+
+/// The key chunk after the robot id under which JSON mirrors live.
+pub const JSON_CHUNK: &str = "json";
+
+/// Key chunk of the fleet-wide server liveliness space (not a robot id:
+/// robot ids may not start with `_`).
+pub const SERVERS_CHUNK: &str = "_servers";
+
+/// The JSON mirror of a stream key: `follow/<robot>/<rest>` becomes
+/// `follow/<robot>/json/<rest>`. `None` for keys outside our key space and
+/// for keys that already are mirrors.
+pub fn json_mirror(key: &str) -> Option<String> {
+    let robot = robot_of(key)?;
+    let rest = key
+        .strip_prefix(ROOT)?
+        .strip_prefix('/')?
+        .strip_prefix(robot)?
+        .strip_prefix('/')?;
+    if rest.is_empty() || rest == JSON_CHUNK || rest.starts_with(&format!("{JSON_CHUNK}/")) {
+        return None;
+    }
+    Some(format!("{ROOT}/{robot}/{JSON_CHUNK}/{rest}"))
+}
+
+/// `follow/*/json/**`: the JSON mirrors of every robot.
+pub fn all_json() -> String {
+    format!("{ROOT}/*/{JSON_CHUNK}/**")
+}
+
+/// `follow/_servers/alive/<server>`: liveliness token of one perception server.
+pub fn server_alive(server_id: &str) -> Result<String, InvalidName> {
+    validate_name("server id", server_id)?;
+    Ok(format!("{ROOT}/{SERVERS_CHUNK}/alive/{server_id}"))
+}
+
+/// `follow/_servers/alive/*`: liveliness of every perception server.
+pub fn all_servers_alive() -> String {
+    format!("{ROOT}/{SERVERS_CHUNK}/alive/*")
+}
+
+/// The server id in a key built by [`server_alive`].
+pub fn server_of(key: &str) -> Option<&str> {
+    let id = key
+        .strip_prefix(ROOT)?
+        .strip_prefix('/')?
+        .strip_prefix(SERVERS_CHUNK)?
+        .strip_prefix("/alive/")?;
+    validate_name("server id", id).ok().map(|()| id)
 }
 
 /// `follow/*/stereo`: stereo frames of every robot (the server subscribes to this).
@@ -112,6 +183,9 @@ pub fn everything() -> String {
 pub fn robot_of(key: &str) -> Option<&str> {
     let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
     let robot = rest.split('/').next()?;
+    if robot.starts_with('_') {
+        return None;
+    }
     validate_name("robot id", robot).ok().map(|()| robot)
 }
 
@@ -151,5 +225,35 @@ mod tests {
         assert_eq!(robot_of("follow/r7"), Some("r7"));
         assert_eq!(robot_of("other/r7/stereo"), None);
         assert_eq!(robot_of("followx/r7/stereo"), None);
+        assert_eq!(robot_of("follow/_servers/alive/s1"), None);
+    }
+
+    #[test]
+    fn json_mirrors_sit_under_the_robot_and_are_not_mirrored_again() {
+        let keys = RobotKeys::new("r1").unwrap();
+        assert_eq!(
+            json_mirror(&keys.stereo()).as_deref(),
+            Some("follow/r1/json/stereo")
+        );
+        assert_eq!(
+            json_mirror(&keys.telemetry("robot-agent").unwrap()).as_deref(),
+            Some("follow/r1/json/telemetry/robot-agent")
+        );
+        assert_eq!(json_mirror("follow/r1/json/stereo"), None);
+        assert_eq!(json_mirror("follow/r1"), None);
+        assert_eq!(json_mirror("other/r1/stereo"), None);
+        assert_eq!(keys.json_all(), "follow/r1/json/**");
+        assert_eq!(all_json(), "follow/*/json/**");
+    }
+
+    #[test]
+    fn server_liveliness_keys_round_trip_and_reserve_the_underscore() {
+        let key = server_alive("ws-a").unwrap();
+        assert_eq!(key, "follow/_servers/alive/ws-a");
+        assert_eq!(server_of(&key), Some("ws-a"));
+        assert_eq!(server_of("follow/r1/alive/ws-a"), None);
+        assert!(server_alive("a/b").is_err());
+        assert!(RobotKeys::new("_servers").is_err());
+        assert_eq!(all_servers_alive(), "follow/_servers/alive/*");
     }
 }

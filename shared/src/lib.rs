@@ -8,12 +8,16 @@
 //! pure-logic crates and tools can use the messages without a network stack.
 #![deny(missing_docs)]
 
+pub mod assignment;
 pub mod config;
 pub mod geometry;
 pub mod keys;
 pub mod pairing;
 #[cfg(feature = "zenoh")]
+pub mod publish;
+#[cfg(feature = "zenoh")]
 pub mod session;
+pub mod tap;
 pub mod wire;
 
 /// Nanoseconds since the Unix epoch on this machine's wall clock.

@@ -7,6 +7,8 @@
 
 pub mod arcos;
 pub mod control;
+pub mod pioneer;
 pub mod report;
 pub mod scene;
+pub mod sim;
 pub mod tap;

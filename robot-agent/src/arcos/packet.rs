@@ -88,7 +88,7 @@ pub struct DecodeStats {
 }
 
 /// Streaming frame decoder with resynchronisation.
-#[derive(Debug, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct Decoder {
     buf: Vec<u8>,
     stats: DecodeStats,

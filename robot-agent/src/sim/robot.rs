@@ -1,0 +1,991 @@
+//! A simulated Pioneer P3-AT speaking ARCOS, as a pure state machine.
+//!
+//! Time is passed in (`now`, since an arbitrary origin), so the same model
+//! runs against a wall clock behind a pty and in virtual time inside a
+//! closed-loop simulation. It keeps the TRUE pose (where the robot really is)
+//! apart from its odometry (which SETO and new sessions reset).
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use crate::arcos::command::{num, ClientCommand};
+use crate::arcos::info::{RobotConfigPacket, RobotIdentity};
+use crate::arcos::packet::Decoder;
+use crate::arcos::sip::{normalize_angle, ConvFactors, Sip, SipIo, SonarReading};
+
+/// FLASH-like settings of the simulated robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimConfig {
+    /// Reported in the SYNC2 reply; the subclass picks the DistConvFactor.
+    pub identity: RobotIdentity,
+    /// SIP period (ARCOS default 100 ms).
+    pub sip_period: Duration,
+    /// Watchdog (ARCOS default 2 s).
+    pub watchdog: Duration,
+    /// Absolute translational speed limit, mm/s.
+    pub trans_vel_top_mm_per_s: u16,
+    /// Absolute rotational speed limit, deg/s.
+    pub rot_vel_top_deg_per_s: u16,
+    /// Default translational acceleration, mm/s².
+    pub trans_accel_mm_per_s2: u16,
+    /// Default translational deceleration, mm/s².
+    pub trans_decel_mm_per_s2: u16,
+    /// Default rotational acceleration, deg/s².
+    pub rot_accel_deg_per_s2: u16,
+    /// Default rotational deceleration, deg/s².
+    pub rot_decel_deg_per_s2: u16,
+    /// Battery, decivolts.
+    pub battery_dv: u8,
+    /// Range every sonar disc reports, mm (the sim has no world model).
+    pub sonar_range_mm: u16,
+    /// Seed of the fault-injection random stream.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            identity: RobotIdentity {
+                name: "sf-sim".into(),
+                class: "Pioneer".into(),
+                subclass: "p3at".into(),
+            },
+            sip_period: Duration::from_millis(100),
+            watchdog: Duration::from_millis(2000),
+            trans_vel_top_mm_per_s: 1200,
+            rot_vel_top_deg_per_s: 300,
+            trans_accel_mm_per_s2: 300,
+            trans_decel_mm_per_s2: 300,
+            rot_accel_deg_per_s2: 100,
+            rot_decel_deg_per_s2: 100,
+            battery_dv: 130,
+            sonar_range_mm: 5000,
+            seed: 0x5EED_F011_0A11,
+        }
+    }
+}
+
+/// Faults to inject, set at any time.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Faults {
+    /// Probability that each byte the robot sends is lost.
+    pub drop_byte_prob: f64,
+    /// Probability that each byte, in either direction, gets bits flipped.
+    pub corrupt_byte_prob: f64,
+    /// Probability that each frame the robot sends has a wrong checksum.
+    pub corrupt_checksum_prob: f64,
+    /// Both wheels stalled: the robot cannot move and reports stall bits.
+    pub stall: bool,
+    /// Front bumper segments pressed (bits 0–6).
+    pub front_bumpers: u8,
+    /// Rear bumper segments pressed (bits 0–6).
+    pub rear_bumpers: u8,
+    /// Red e-stop button pressed: motors off, ENABLE refused, FLAGS bit 5.
+    pub estop_button: bool,
+    /// The robot sends nothing at all.
+    pub silent: bool,
+}
+
+/// Where the robot is in the ARCOS connection sequence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SimLinkState {
+    /// Waiting for SYNC0.
+    Wait,
+    /// SYNC0 echoed.
+    GotSync0,
+    /// SYNC1 echoed.
+    GotSync1,
+    /// SYNC2 answered; waiting for OPEN.
+    Synced,
+    /// Servers running, SIPs streaming.
+    Open,
+}
+
+/// A pose, metres and radians.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SimPose {
+    /// Metres.
+    pub x_m: f64,
+    /// Metres.
+    pub y_m: f64,
+    /// Radians, (−π, π].
+    pub theta_rad: f64,
+}
+
+impl SimPose {
+    fn advance(&mut self, v_m_per_s: f64, w_rad_per_s: f64, dt_s: f64) {
+        let mid = self.theta_rad + w_rad_per_s * dt_s / 2.0;
+        self.x_m += v_m_per_s * mid.cos() * dt_s;
+        self.y_m += v_m_per_s * mid.sin() * dt_s;
+        self.theta_rad = normalize_angle(self.theta_rad + w_rad_per_s * dt_s);
+    }
+}
+
+/// What tests and the closed-loop simulation can observe.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimSnapshot {
+    /// Simulation time of the last update.
+    pub now: Duration,
+    /// Connection state.
+    pub state: SimLinkState,
+    /// Where the robot really is.
+    pub true_pose: SimPose,
+    /// The robot's own odometry, in its odometry frame.
+    pub odom_pose: SimPose,
+    /// Actual forward speed, mm/s.
+    pub speed_mm_per_s: f64,
+    /// Actual turn rate, deg/s.
+    pub turn_deg_per_s: f64,
+    /// Commanded (setpoint) speed, mm/s.
+    pub setpoint_mm_per_s: f64,
+    /// Commanded turn rate, deg/s.
+    pub setpoint_deg_per_s: f64,
+    /// Motors powered.
+    pub motors_enabled: bool,
+    /// The watchdog has stopped the robot.
+    pub watchdog_tripped: bool,
+    /// Times a tripped watchdog was cleared by a packet that left a
+    /// non-zero pre-trip setpoint in force: the real robot's hazard.
+    pub revivals: u32,
+    /// Times the watchdog tripped.
+    pub watchdog_trips: u32,
+    /// Highest |speed| since [`SimRobot::reset_peak`], mm/s.
+    pub peak_speed_mm_per_s: f64,
+    /// Highest |turn rate| since [`SimRobot::reset_peak`], deg/s.
+    pub peak_turn_deg_per_s: f64,
+    /// Valid packets received.
+    pub packets_received: u64,
+    /// Received frames rejected for a bad checksum.
+    pub bad_checksums: u64,
+    /// SIPs sent.
+    pub sips_sent: u64,
+    /// Sessions opened.
+    pub sessions: u64,
+    /// Sessions ended by CLOSE.
+    pub closes: u64,
+    /// When the last valid packet arrived.
+    pub last_packet_at: Duration,
+    /// When the watchdog last tripped.
+    pub last_trip_at: Option<Duration>,
+    /// When the robot last came to rest (both speeds zero after moving).
+    pub last_stop_at: Option<Duration>,
+}
+
+/// A small deterministic PRNG (xorshift64*) for fault injection.
+#[derive(Debug, Clone)]
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    fn chance(&mut self, p: f64) -> bool {
+        p > 0.0 && (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64 <= p
+    }
+    fn nonzero_mask(&mut self) -> u8 {
+        (self.next_u64() % 255) as u8 + 1
+    }
+}
+
+/// The simulated robot.
+#[derive(Debug, Clone)]
+pub struct SimRobot {
+    cfg: SimConfig,
+    conv: ConvFactors,
+    /// Fault switches; change them freely.
+    pub faults: Faults,
+    rng: Rng,
+    decoder: Decoder,
+    out: Vec<u8>,
+    state: SimLinkState,
+    now: Duration,
+    last_rx: Duration,
+    next_sip: Duration,
+    motors: bool,
+    sonar_on: bool,
+    next_sonar: u8,
+    true_pose: SimPose,
+    odom: SimPose,
+    v_mm_s: f64,
+    w_deg_s: f64,
+    set_v: f64,
+    set_w: f64,
+    max_v: f64,
+    max_w: f64,
+    accel: f64,
+    decel: f64,
+    rot_accel: f64,
+    rot_decel: f64,
+    estopping: bool,
+    tripped: bool,
+    revive_check: Option<(f64, f64)>,
+    log: VecDeque<(Duration, ClientCommand)>,
+    snap: SimSnapshot,
+}
+
+/// Commands kept in the received-command log.
+const LOG_LEN: usize = 512;
+/// Physics sub-step.
+const STEP: Duration = Duration::from_millis(5);
+
+impl SimRobot {
+    /// A robot in the wait state, at the world origin.
+    pub fn new(cfg: SimConfig) -> Self {
+        let conv = ConvFactors::for_subclass(&cfg.identity.subclass)
+            .unwrap_or_else(|| ConvFactors::with_dist(1.0));
+        let rng = Rng(cfg.seed | 1);
+        let mut robot = Self {
+            conv,
+            faults: Faults::default(),
+            rng,
+            decoder: Decoder::new(),
+            out: Vec::new(),
+            state: SimLinkState::Wait,
+            now: Duration::ZERO,
+            last_rx: Duration::ZERO,
+            next_sip: Duration::ZERO,
+            motors: false,
+            sonar_on: true,
+            next_sonar: 0,
+            true_pose: SimPose::default(),
+            odom: SimPose::default(),
+            v_mm_s: 0.0,
+            w_deg_s: 0.0,
+            set_v: 0.0,
+            set_w: 0.0,
+            max_v: 0.0,
+            max_w: 0.0,
+            accel: 0.0,
+            decel: 0.0,
+            rot_accel: 0.0,
+            rot_decel: 0.0,
+            estopping: false,
+            tripped: false,
+            revive_check: None,
+            log: VecDeque::new(),
+            snap: SimSnapshot {
+                now: Duration::ZERO,
+                state: SimLinkState::Wait,
+                true_pose: SimPose::default(),
+                odom_pose: SimPose::default(),
+                speed_mm_per_s: 0.0,
+                turn_deg_per_s: 0.0,
+                setpoint_mm_per_s: 0.0,
+                setpoint_deg_per_s: 0.0,
+                motors_enabled: false,
+                watchdog_tripped: false,
+                revivals: 0,
+                watchdog_trips: 0,
+                peak_speed_mm_per_s: 0.0,
+                peak_turn_deg_per_s: 0.0,
+                packets_received: 0,
+                bad_checksums: 0,
+                sips_sent: 0,
+                sessions: 0,
+                closes: 0,
+                last_packet_at: Duration::ZERO,
+                last_trip_at: None,
+                last_stop_at: None,
+            },
+            cfg,
+        };
+        robot.revert_params();
+        robot
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    /// Unit conversions of this robot's subclass.
+    pub fn conv(&self) -> ConvFactors {
+        self.conv
+    }
+
+    /// Parameters fall back to their FLASH values at each new session.
+    fn revert_params(&mut self) {
+        self.max_v = f64::from(self.cfg.trans_vel_top_mm_per_s);
+        self.max_w = f64::from(self.cfg.rot_vel_top_deg_per_s);
+        self.accel = f64::from(self.cfg.trans_accel_mm_per_s2);
+        self.decel = f64::from(self.cfg.trans_decel_mm_per_s2);
+        self.rot_accel = f64::from(self.cfg.rot_accel_deg_per_s2);
+        self.rot_decel = f64::from(self.cfg.rot_decel_deg_per_s2);
+    }
+
+    /// Puts the robot in the state a crashed client leaves it in: open,
+    /// streaming SIPs, motors enabled, still commanded to move.
+    pub fn leave_open(&mut self, speed_mm_per_s: i16, turn_deg_per_s: i16) {
+        self.begin_session();
+        self.motors = true;
+        self.set_v = f64::from(speed_mm_per_s);
+        self.set_w = f64::from(turn_deg_per_s);
+        self.last_rx = self.now;
+    }
+
+    /// Places the robot in the world (the odometry is not affected).
+    pub fn set_true_pose(&mut self, pose: SimPose) {
+        self.true_pose = pose;
+        self.refresh_snapshot();
+    }
+
+    /// Restarts the peak-speed record.
+    pub fn reset_peak(&mut self) {
+        self.snap.peak_speed_mm_per_s = self.v_mm_s.abs();
+        self.snap.peak_turn_deg_per_s = self.w_deg_s.abs();
+    }
+
+    /// What can be observed now.
+    pub fn snapshot(&self) -> SimSnapshot {
+        self.snap.clone()
+    }
+
+    /// Commands received, oldest first, with their arrival times.
+    pub fn command_log(&self) -> impl Iterator<Item = &(Duration, ClientCommand)> {
+        self.log.iter()
+    }
+
+    /// Bytes from the client, arriving at `now`.
+    pub fn receive(&mut self, now: Duration, bytes: &[u8]) {
+        self.advance(now);
+        if self.faults.corrupt_byte_prob > 0.0 {
+            let mut copy = bytes.to_vec();
+            for b in &mut copy {
+                if self.rng.chance(self.faults.corrupt_byte_prob) {
+                    *b ^= self.rng.nonzero_mask();
+                }
+            }
+            self.decoder.push(&copy);
+        } else {
+            self.decoder.push(bytes);
+        }
+        while let Some(packet) = self.decoder.next_packet() {
+            self.snap.packets_received += 1;
+            self.handle(ClientCommand::parse(&packet));
+        }
+        self.snap.bad_checksums = self.decoder.stats().bad_checksums;
+        self.refresh_snapshot();
+    }
+
+    /// Bytes the robot sends, with output faults applied.
+    pub fn take_output(&mut self) -> Vec<u8> {
+        let raw = std::mem::take(&mut self.out);
+        if self.faults.silent {
+            return Vec::new();
+        }
+        let mut out = Vec::with_capacity(raw.len());
+        for &b in &raw {
+            if self.rng.chance(self.faults.drop_byte_prob) {
+                continue;
+            }
+            let mut b = b;
+            if self.rng.chance(self.faults.corrupt_byte_prob) {
+                b ^= self.rng.nonzero_mask();
+            }
+            out.push(b);
+        }
+        out
+    }
+
+    fn send(&mut self, frame: Vec<u8>) {
+        let mut frame = frame;
+        if frame.len() >= 2 && self.rng.chance(self.faults.corrupt_checksum_prob) {
+            let last = frame.len() - 1;
+            frame[last] ^= 0x5A;
+        }
+        self.out.extend_from_slice(&frame);
+    }
+
+    fn begin_session(&mut self) {
+        self.state = SimLinkState::Open;
+        self.motors = false;
+        self.sonar_on = true;
+        self.set_v = 0.0;
+        self.set_w = 0.0;
+        self.tripped = false;
+        self.estopping = false;
+        self.odom = SimPose::default();
+        self.revert_params();
+        self.next_sip = self.now + self.cfg.sip_period;
+        self.snap.sessions += 1;
+    }
+
+    fn end_session(&mut self) {
+        // Like MobileSim's disconnect: stop, motors off, odometry to zero.
+        if self.v_mm_s != 0.0 || self.w_deg_s != 0.0 {
+            self.snap.last_stop_at = Some(self.now);
+        }
+        self.state = SimLinkState::Wait;
+        self.motors = false;
+        self.set_v = 0.0;
+        self.set_w = 0.0;
+        self.v_mm_s = 0.0;
+        self.w_deg_s = 0.0;
+        self.tripped = false;
+        self.odom = SimPose::default();
+        self.snap.closes += 1;
+    }
+
+    fn handle(&mut self, c: ClientCommand) {
+        self.last_rx = self.now;
+        self.snap.last_packet_at = self.now;
+        if self.log.len() == LOG_LEN {
+            self.log.pop_front();
+        }
+        self.log.push_back((self.now, c.clone()));
+        use SimLinkState::*;
+        match (self.state, c.cmd) {
+            (Wait, num::PULSE) | (GotSync0, num::PULSE) | (GotSync1, num::PULSE) => {
+                self.send(crate::arcos::Command::Sync0.to_frame());
+                self.state = GotSync0;
+            }
+            (GotSync0, num::OPEN) => {
+                self.send(crate::arcos::Command::Sync1.to_frame());
+                self.state = GotSync1;
+            }
+            (GotSync1, num::CLOSE) => {
+                if let Ok(f) = self.cfg.identity.to_sync2_frame() {
+                    self.send(f);
+                }
+                self.state = Synced;
+            }
+            // ARCOS restarts the handshake on an out-of-sequence packet.
+            (Wait, _) | (GotSync0, _) | (GotSync1, _) => self.state = Wait,
+            (Synced, num::OPEN) => self.begin_session(),
+            (Synced, num::CLOSE) => self.state = Wait,
+            (Synced, _) => {}
+            (Open, _) => {
+                if self.tripped {
+                    self.tripped = false;
+                    self.revive_check = Some((self.set_v, self.set_w));
+                }
+                self.command(&c);
+            }
+        }
+    }
+
+    fn command(&mut self, c: &ClientCommand) {
+        let arg = c.int();
+        let motion_locked = self.estopping;
+        match c.cmd {
+            num::CLOSE => self.end_session(),
+            num::ENABLE => {
+                let on = arg.unwrap_or(0) != 0;
+                self.motors = on && !self.faults.estop_button;
+                if !self.motors {
+                    self.set_v = 0.0;
+                    self.set_w = 0.0;
+                }
+            }
+            num::SETA => match arg {
+                Some(a) if a > 0 => self.accel = f64::from(a),
+                Some(a) if a < 0 => self.decel = f64::from(a).abs(),
+                _ => {}
+            },
+            num::SETRA => match arg {
+                Some(a) if a > 0 => self.rot_accel = f64::from(a),
+                Some(a) if a < 0 => self.rot_decel = f64::from(a).abs(),
+                _ => {}
+            },
+            num::SETV => {
+                if let Some(v) = arg {
+                    self.max_v =
+                        f64::from(v.unsigned_abs()).min(f64::from(self.cfg.trans_vel_top_mm_per_s));
+                }
+            }
+            num::SETRV => {
+                if let Some(v) = arg {
+                    self.max_w =
+                        f64::from(v.unsigned_abs()).min(f64::from(self.cfg.rot_vel_top_deg_per_s));
+                }
+            }
+            num::SETO => self.odom = SimPose::default(),
+            num::VEL if !motion_locked => {
+                if let Some(v) = arg {
+                    self.set_v = f64::from(v).clamp(-self.max_v, self.max_v);
+                }
+            }
+            num::RVEL if !motion_locked => {
+                if let Some(w) = arg {
+                    self.set_w = f64::from(w).clamp(-self.max_w, self.max_w);
+                }
+            }
+            num::VEL2 if !motion_locked => {
+                if let Some(v) = arg {
+                    // Low byte right wheel, high byte left, × Vel2Divisor; ARCOS
+                    // recomposes them into translation and rotation.
+                    let [left, right] = v.to_be_bytes();
+                    let l = f64::from(i8::from_ne_bytes([left])) * self.conv.vel2_divisor;
+                    let r = f64::from(i8::from_ne_bytes([right])) * self.conv.vel2_divisor;
+                    self.set_v = ((l + r) / 2.0).clamp(-self.max_v, self.max_v);
+                    self.set_w = ((r - l) / 2.0 * self.conv.diff_conv)
+                        .to_degrees()
+                        .clamp(-self.max_w, self.max_w);
+                }
+            }
+            num::STOP if !motion_locked => {
+                self.set_v = 0.0;
+                self.set_w = 0.0;
+            }
+            num::E_STOP => {
+                self.set_v = 0.0;
+                self.set_w = 0.0;
+                self.estopping = true;
+            }
+            num::CONFIG => {
+                let cfg = self.config_packet();
+                if let Ok(f) = cfg.to_frame() {
+                    self.send(f);
+                }
+            }
+            num::SONAR => self.sonar_on = arg.unwrap_or(0) != 0,
+            // PULSE, OPEN while open, HOSTBAUD (no meaning on a pty) and the
+            // rest: the watchdog was reset above; nothing else to do.
+            _ => {}
+        }
+    }
+
+    fn config_packet(&self) -> RobotConfigPacket {
+        let clamp16 = |v: f64| v.clamp(0.0, f64::from(u16::MAX)) as u16;
+        RobotConfigPacket {
+            robot_type: self.cfg.identity.class.clone(),
+            subtype: self.cfg.identity.subclass.clone(),
+            serial: "SIM".into(),
+            rot_vel_top: self.cfg.rot_vel_top_deg_per_s,
+            trans_vel_top: self.cfg.trans_vel_top_mm_per_s,
+            rot_accel_top: 300,
+            trans_accel_top: 1000,
+            name: self.cfg.identity.name.clone(),
+            sip_cycle_ms: u8::try_from(self.cfg.sip_period.as_millis()).unwrap_or(u8::MAX),
+            host_baud: 0,
+            watchdog_ms: u16::try_from(self.cfg.watchdog.as_millis()).unwrap_or(u16::MAX),
+            rot_vel_max: clamp16(self.max_w),
+            trans_vel_max: clamp16(self.max_v),
+            rot_accel: clamp16(self.rot_accel),
+            rot_decel: clamp16(self.rot_decel),
+            trans_accel: clamp16(self.accel),
+            trans_decel: clamp16(self.decel),
+            reset_baud: 2,
+        }
+    }
+
+    /// Moves time forward to `now`: watchdog, kinematics, SIPs.
+    pub fn advance(&mut self, now: Duration) {
+        while self.now < now {
+            let dt = (now - self.now).min(STEP);
+            self.now += dt;
+            self.step(dt.as_secs_f64());
+            if self.state == SimLinkState::Open && self.now >= self.next_sip {
+                self.emit_sip();
+                self.next_sip += self.cfg.sip_period;
+                if self.next_sip <= self.now {
+                    self.next_sip = self.now + self.cfg.sip_period;
+                }
+            }
+        }
+        self.refresh_snapshot();
+    }
+
+    fn step(&mut self, dt: f64) {
+        if self.state == SimLinkState::Open
+            && !self.tripped
+            && self.now.saturating_sub(self.last_rx) > self.cfg.watchdog
+        {
+            self.tripped = true;
+            self.snap.watchdog_trips += 1;
+            self.snap.last_trip_at = Some(self.now);
+        }
+        if let Some((v0, w0)) = self.revive_check.take() {
+            let revived_v = v0 != 0.0 && self.set_v == v0;
+            let revived_w = w0 != 0.0 && self.set_w == w0;
+            if revived_v || revived_w {
+                self.snap.revivals += 1;
+            }
+        }
+        let was_moving = self.v_mm_s != 0.0 || self.w_deg_s != 0.0;
+        let can_move = self.state == SimLinkState::Open
+            && self.motors
+            && !self.tripped
+            && !self.faults.stall
+            && !self.faults.estop_button;
+        let (tv, tw) = if can_move {
+            (self.set_v, self.set_w)
+        } else {
+            (0.0, 0.0)
+        };
+        if self.faults.stall || !self.motors {
+            // Stalled wheels and unpowered motors stop the robot outright.
+            self.v_mm_s = 0.0;
+            self.w_deg_s = 0.0;
+        } else if self.estopping {
+            let hard = f64::from(self.cfg.trans_decel_mm_per_s2).max(1000.0) * 4.0;
+            let hard_rot = f64::from(self.cfg.rot_decel_deg_per_s2).max(300.0) * 4.0;
+            self.v_mm_s = approach(self.v_mm_s, 0.0, hard, hard, dt);
+            self.w_deg_s = approach(self.w_deg_s, 0.0, hard_rot, hard_rot, dt);
+            if self.v_mm_s == 0.0 && self.w_deg_s == 0.0 {
+                self.estopping = false;
+            }
+        } else {
+            self.v_mm_s = approach(self.v_mm_s, tv, self.accel, self.decel, dt);
+            self.w_deg_s = approach(self.w_deg_s, tw, self.rot_accel, self.rot_decel, dt);
+        }
+        if was_moving && self.v_mm_s == 0.0 && self.w_deg_s == 0.0 {
+            self.snap.last_stop_at = Some(self.now);
+        }
+        let v = self.v_mm_s / 1000.0;
+        let w = self.w_deg_s.to_radians();
+        self.true_pose.advance(v, w, dt);
+        self.odom.advance(v, w, dt);
+        self.snap.peak_speed_mm_per_s = self.snap.peak_speed_mm_per_s.max(self.v_mm_s.abs());
+        self.snap.peak_turn_deg_per_s = self.snap.peak_turn_deg_per_s.max(self.w_deg_s.abs());
+    }
+
+    fn emit_sip(&mut self) {
+        let conv = self.conv;
+        let w_rad = self.w_deg_s.to_radians();
+        // right − left = 2ω / DiffConvFactor
+        let half_diff = w_rad / conv.diff_conv;
+        let left = (self.v_mm_s - half_diff).round();
+        let right = (self.v_mm_s + half_diff).round();
+        let units =
+            |mm: f64| ((mm / conv.dist_mm_per_unit).round() as i64).rem_euclid(1 << 15) as u16;
+        let th_units = (self.odom.theta_rad / conv.angle_rad_per_unit).round() as i64;
+        let th_raw = ((th_units + 2048).rem_euclid(4096) - 2048) as i16;
+        let stall = (u16::from(self.faults.stall) * 0x0101)
+            | (u16::from(self.faults.rear_bumpers & 0x7F) << 1)
+            | (u16::from(self.faults.front_bumpers & 0x7F) << 9);
+        let flags = u16::from(self.motors)
+            | if self.sonar_on { 0x1E } else { 0 }
+            | if self.faults.estop_button { 0x20 } else { 0 };
+        let mut sonar = Vec::new();
+        if self.sonar_on {
+            // Four new readings per SIP: a 40 ms sonar cycle against a 100 ms SIP.
+            for _ in 0..4 {
+                sonar.push(SonarReading {
+                    index: self.next_sonar,
+                    range_raw: self.cfg.sonar_range_mm,
+                });
+                self.next_sonar = (self.next_sonar + 1) % 16;
+            }
+        }
+        let clamp_i16 = |v: f64| v.clamp(-32767.0, 32767.0) as i16;
+        let sip = Sip {
+            moving: left != 0.0 || right != 0.0,
+            x_raw: units(self.odom.x_m * 1000.0),
+            y_raw: units(self.odom.y_m * 1000.0),
+            th_raw,
+            left_vel_raw: clamp_i16(left),
+            right_vel_raw: clamp_i16(right),
+            battery_dv: self.cfg.battery_dv,
+            stall_bumpers: stall,
+            control_raw: 0,
+            flags,
+            compass_raw: 0,
+            sonar,
+            io: Some(SipIo {
+                digin: 0xFF,
+                digout: 0xFF,
+                ..SipIo::default()
+            }),
+            battery_x10_dv: Some(u16::from(self.cfg.battery_dv)),
+            charge_state: Some(0),
+            rot_vel_decideg_per_s: Some(clamp_i16(self.w_deg_s * 10.0)),
+            fault_flags: None,
+            lat_vel_mm_per_s: None,
+            temperature_c: None,
+            state_of_charge_pct: None,
+        };
+        if let Ok(frame) = sip.to_frame() {
+            self.send(frame);
+            self.snap.sips_sent += 1;
+        }
+    }
+
+    fn refresh_snapshot(&mut self) {
+        let s = &mut self.snap;
+        s.now = self.now;
+        s.state = self.state;
+        s.true_pose = self.true_pose;
+        s.odom_pose = self.odom;
+        s.speed_mm_per_s = self.v_mm_s;
+        s.turn_deg_per_s = self.w_deg_s;
+        s.setpoint_mm_per_s = self.set_v;
+        s.setpoint_deg_per_s = self.set_w;
+        s.motors_enabled = self.motors;
+        s.watchdog_tripped = self.tripped;
+    }
+}
+
+/// Moves `v` toward `target` by at most `accel·dt` when speeding up and
+/// `decel·dt` when slowing down (a trapezoidal profile).
+fn approach(v: f64, target: f64, accel: f64, decel: f64, dt: f64) -> f64 {
+    let speeding_up = target.abs() > v.abs() && (v == 0.0 || v.signum() == target.signum());
+    let rate = if speeding_up { accel } else { decel };
+    let step = rate * dt;
+    if (target - v).abs() <= step {
+        target
+    } else {
+        v + step * (target - v).signum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arcos::{Command, Decoder, OdometryTracker, Sip};
+
+    fn ms(v: u64) -> Duration {
+        Duration::from_millis(v)
+    }
+
+    /// Drives the pure robot through a handshake; returns the received packets.
+    fn connect(robot: &mut SimRobot, t: &mut Duration) -> Vec<crate::arcos::Packet> {
+        let mut d = Decoder::new();
+        let mut out = Vec::new();
+        for c in [
+            Command::Sync0,
+            Command::Sync1,
+            Command::Sync2,
+            Command::Open,
+        ] {
+            robot.receive(*t, &c.to_frame());
+            *t += ms(10);
+            d.push(&robot.take_output());
+            while let Some(p) = d.next_packet() {
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn handshake_echoes_and_identity() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        let got = connect(&mut robot, &mut t);
+        let ids: Vec<u8> = got.iter().map(|p| p.id).collect();
+        assert_eq!(ids, vec![0, 1, 2]);
+        let id = RobotIdentity::parse(&got[2].payload).unwrap();
+        assert_eq!(id.subclass, "p3at");
+        assert_eq!(robot.snapshot().state, SimLinkState::Open);
+        assert!(!robot.snapshot().motors_enabled);
+    }
+
+    #[test]
+    fn junk_and_bad_checksums_are_ignored() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut bad = Command::Sync0.to_frame();
+        bad[5] ^= 1;
+        robot.receive(ms(1), b"WMS2\r");
+        robot.receive(ms(2), &bad);
+        assert!(robot.take_output().is_empty());
+        assert_eq!(robot.snapshot().bad_checksums, 1);
+        robot.receive(ms(3), &Command::Sync0.to_frame());
+        assert_eq!(robot.take_output(), Command::Sync0.to_frame());
+    }
+
+    #[test]
+    fn out_of_sequence_sync_restarts() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        robot.receive(ms(1), &Command::Sync0.to_frame());
+        robot.receive(ms(2), &Command::Sync2.to_frame());
+        assert_eq!(robot.snapshot().state, SimLinkState::Wait);
+    }
+
+    #[test]
+    fn sips_stream_every_period_and_motors_need_enable() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Vel(300).to_frame());
+        robot.advance(t + ms(1000));
+        assert_eq!(
+            robot.snapshot().speed_mm_per_s,
+            0.0,
+            "moved with motors off"
+        );
+        let sips = robot.snapshot().sips_sent;
+        assert!((9..=11).contains(&sips), "{sips} SIPs in 1 s");
+        t += ms(1000);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        robot.receive(t, &Command::Vel(300).to_frame());
+        robot.advance(t + ms(500));
+        // 300 mm/s² for 0.5 s: 150 mm/s, trapezoidal.
+        assert!((robot.snapshot().speed_mm_per_s - 150.0).abs() < 2.0);
+        robot.advance(t + ms(1500));
+        assert_eq!(robot.snapshot().speed_mm_per_s, 300.0);
+    }
+
+    #[test]
+    fn seta_changes_the_ramp() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        for c in [
+            Command::Enable(true),
+            Command::SetA(600),
+            Command::SetA(-1200),
+            Command::Vel(600),
+        ] {
+            robot.receive(t, &c.to_frame());
+        }
+        robot.advance(t + ms(500));
+        assert!((robot.snapshot().speed_mm_per_s - 300.0).abs() < 4.0);
+        t += ms(1000);
+        robot.receive(t, &Command::Vel(0).to_frame());
+        robot.advance(t + ms(250));
+        assert!((robot.snapshot().speed_mm_per_s - 300.0).abs() < 4.0);
+    }
+
+    #[test]
+    fn watchdog_stops_and_any_packet_revives() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        robot.receive(t, &Command::Vel(200).to_frame());
+        robot.advance(t + ms(4000));
+        let s = robot.snapshot();
+        assert!(s.watchdog_tripped && s.speed_mm_per_s == 0.0);
+        assert_eq!(s.state, SimLinkState::Open, "the session survives a trip");
+        robot.receive(t + ms(4000), &Command::Pulse.to_frame());
+        robot.advance(t + ms(5000));
+        let s = robot.snapshot();
+        assert_eq!(s.revivals, 1);
+        assert!(s.speed_mm_per_s > 100.0, "real robots resume the old speed");
+        // Zeroing first (in the same burst) is not a revival.
+        robot.advance(t + ms(8000));
+        let mut burst = Command::Vel(0).to_frame();
+        burst.extend(Command::Rvel(0).to_frame());
+        robot.receive(t + ms(8000), &burst);
+        robot.advance(t + ms(9000));
+        assert_eq!(robot.snapshot().revivals, 1);
+        assert_eq!(robot.snapshot().speed_mm_per_s, 0.0);
+    }
+
+    #[test]
+    fn close_returns_to_wait_and_stops() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        robot.receive(t, &Command::Vel(200).to_frame());
+        robot.advance(t + ms(1000));
+        robot.receive(t + ms(1000), &Command::Close.to_frame());
+        let s = robot.snapshot();
+        assert_eq!(
+            (s.state, s.speed_mm_per_s, s.motors_enabled),
+            (SimLinkState::Wait, 0.0, false)
+        );
+        robot.take_output();
+        robot.advance(t + ms(2000));
+        assert!(robot.take_output().is_empty(), "SIPs after CLOSE");
+    }
+
+    #[test]
+    fn vel2_estop_stall_bumpers_seto_and_config() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        robot.receive(
+            t,
+            &Command::Vel2 {
+                left: 10,
+                right: 10,
+            }
+            .to_frame(),
+        );
+        robot.advance(t + ms(2000));
+        assert_eq!(robot.snapshot().speed_mm_per_s, 200.0);
+        t += ms(2000);
+        robot.receive(t, &Command::EStop.to_frame());
+        robot.receive(t, &Command::Vel(300).to_frame()); // ignored until at rest
+        robot.advance(t + ms(100));
+        assert_eq!(robot.snapshot().speed_mm_per_s, 0.0);
+        assert_eq!(robot.snapshot().setpoint_mm_per_s, 0.0);
+        t += ms(100);
+        robot.receive(t, &Command::SetO.to_frame());
+        assert_eq!(robot.snapshot().odom_pose, SimPose::default());
+        assert!(robot.snapshot().true_pose.x_m > 0.2);
+        robot.faults.stall = true;
+        robot.faults.front_bumpers = 0b1;
+        robot.take_output();
+        robot.receive(t, &Command::Config.to_frame());
+        robot.advance(t + ms(150));
+        let mut d = Decoder::new();
+        d.push(&robot.take_output());
+        let mut saw_config = false;
+        let mut saw_sip = false;
+        while let Some(p) = d.next_packet() {
+            if p.id == 0x20 {
+                let cfg = RobotConfigPacket::parse(&p).unwrap();
+                assert_eq!((cfg.watchdog_ms, cfg.sip_cycle_ms), (2000, 100));
+                saw_config = true;
+            } else if let Ok(sip) = Sip::parse(&p) {
+                assert!(sip.left_stalled() && sip.right_stalled());
+                assert_eq!(sip.front_bumpers(), 1);
+                saw_sip = true;
+            }
+        }
+        assert!(saw_config && saw_sip);
+    }
+
+    #[test]
+    fn odometry_survives_the_15_bit_wrap_in_virtual_time() {
+        // 20 m straight on a p3at (wraps at 15.24 m), decoded by the driver's tracker.
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        let mut d = Decoder::new();
+        let mut odo = OdometryTracker::new();
+        let conv = robot.conv();
+        let mut last = None;
+        for _ in 0..200 {
+            robot.receive(t, &Command::Vel(1200).to_frame());
+            t += ms(200);
+            robot.advance(t);
+            d.push(&robot.take_output());
+            while let Some(p) = d.next_packet() {
+                if let Ok(sip) = Sip::parse(&p) {
+                    last = Some(odo.update(&sip, &conv));
+                }
+            }
+        }
+        let pose = last.unwrap();
+        let truth = robot.snapshot().odom_pose;
+        assert!(truth.x_m > 20.0, "{truth:?}");
+        assert!(
+            (pose.x_mm / 1000.0 - truth.x_m).abs() < 0.13,
+            "{pose:?} vs {truth:?}"
+        );
+    }
+
+    #[test]
+    fn left_open_streams_sips_and_trips() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        robot.leave_open(200, 0);
+        robot.advance(ms(3000));
+        let s = robot.snapshot();
+        assert!(s.sips_sent >= 25 && s.watchdog_tripped);
+        assert_eq!(s.speed_mm_per_s, 0.0);
+    }
+
+    #[test]
+    fn faults_damage_output() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        robot.faults.drop_byte_prob = 0.5;
+        robot.leave_open(0, 0);
+        robot.advance(ms(1000));
+        let out = robot.take_output();
+        let full = 10 * 40;
+        assert!(out.len() < full, "{} bytes", out.len());
+        robot.faults.silent = true;
+        robot.advance(ms(2000));
+        assert!(robot.take_output().is_empty());
+    }
+}

@@ -1,0 +1,168 @@
+//! Runs a [`SimRobot`] against the wall clock on a [`RobotLink`], normally
+//! the master side of a pseudo-terminal whose slave a driver opens.
+
+use std::io;
+use std::os::fd::OwnedFd;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use super::robot::{SimConfig, SimRobot, SimSnapshot};
+use crate::pioneer::link::{open_pty, RobotLink};
+
+/// Shared access to a running simulator's robot.
+#[derive(Debug, Clone)]
+pub struct SimHandle {
+    robot: Arc<Mutex<SimRobot>>,
+}
+
+impl SimHandle {
+    /// Locks the robot to inspect it or change its faults.
+    pub fn lock(&self) -> MutexGuard<'_, SimRobot> {
+        // A panic in the sim thread poisons the lock; the state is still usable.
+        self.robot.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// What can be observed now.
+    pub fn snapshot(&self) -> SimSnapshot {
+        self.lock().snapshot()
+    }
+}
+
+/// A simulator thread serving one link.
+#[derive(Debug)]
+pub struct SimRunner {
+    handle: SimHandle,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<io::Result<()>>>,
+}
+
+/// How often the loop wakes without input: the physics and SIP clock.
+const TICK: Duration = Duration::from_millis(5);
+
+impl SimRunner {
+    /// Starts serving `link` with a robot built from `cfg`.
+    pub fn spawn(cfg: SimConfig, link: Box<dyn RobotLink>) -> io::Result<Self> {
+        let handle = SimHandle {
+            robot: Arc::new(Mutex::new(SimRobot::new(cfg))),
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let handle = handle.clone();
+            let stop = Arc::clone(&stop);
+            std::thread::Builder::new()
+                .name("pioneer-sim".into())
+                .spawn(move || serve(&handle, link, &stop))?
+        };
+        Ok(Self {
+            handle,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// The robot.
+    pub fn handle(&self) -> &SimHandle {
+        &self.handle
+    }
+
+    /// Stops the thread; returns the error that ended it early, if any.
+    pub fn stop(mut self) -> io::Result<()> {
+        self.shutdown()
+    }
+
+    fn shutdown(&mut self) -> io::Result<()> {
+        self.stop.store(true, Ordering::SeqCst);
+        match self.thread.take() {
+            Some(t) => t
+                .join()
+                .unwrap_or_else(|_| Err(io::Error::other("simulator thread panicked"))),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for SimRunner {
+    fn drop(&mut self) {
+        let _ = self.shutdown();
+    }
+}
+
+fn serve(handle: &SimHandle, mut link: Box<dyn RobotLink>, stop: &AtomicBool) -> io::Result<()> {
+    let start = Instant::now();
+    let mut buf = [0u8; 1024];
+    while !stop.load(Ordering::SeqCst) {
+        let n = link.read_timeout(&mut buf, TICK)?;
+        let out = {
+            let mut robot = handle.lock();
+            let now = start.elapsed();
+            if n > 0 {
+                robot.receive(now, &buf[..n]);
+            } else {
+                robot.advance(now);
+            }
+            robot.take_output()
+        };
+        if !out.is_empty() {
+            link.write_all(&out)?;
+        }
+    }
+    Ok(())
+}
+
+/// A simulated Pioneer on a pseudo-terminal, optionally behind a symlink.
+#[derive(Debug)]
+pub struct PtySim {
+    runner: SimRunner,
+    slave_path: PathBuf,
+    link_path: Option<PathBuf>,
+    _slave: OwnedFd,
+}
+
+impl PtySim {
+    /// Opens a pty, starts the robot on its master side and, when `link` is
+    /// given, points that symlink at the slave (replacing a stale one).
+    pub fn spawn(cfg: SimConfig, link: Option<&Path>) -> io::Result<Self> {
+        let (master, slave, slave_path) = open_pty()?;
+        if let Some(link) = link {
+            match std::fs::symlink_metadata(link) {
+                Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)?,
+                Ok(_) => {
+                    return Err(io::Error::new(
+                        io::ErrorKind::AlreadyExists,
+                        format!("{} exists and is not a symlink", link.display()),
+                    ))
+                }
+                Err(_) => {}
+            }
+            std::os::unix::fs::symlink(&slave_path, link)?;
+        }
+        let runner = SimRunner::spawn(cfg, Box::new(master))?;
+        Ok(Self {
+            runner,
+            slave_path,
+            link_path: link.map(Path::to_path_buf),
+            _slave: slave,
+        })
+    }
+
+    /// The pty slave device a driver opens.
+    pub fn slave_path(&self) -> &Path {
+        &self.slave_path
+    }
+
+    /// The robot.
+    pub fn handle(&self) -> &SimHandle {
+        self.runner.handle()
+    }
+}
+
+impl Drop for PtySim {
+    fn drop(&mut self) {
+        if let Some(link) = &self.link_path {
+            let _ = std::fs::remove_file(link);
+        }
+    }
+}

@@ -6,6 +6,7 @@
 //! the serial port, cameras and zenoh sit at the edges.
 
 pub mod arcos;
+pub mod capture;
 pub mod control;
 pub mod pioneer;
 pub mod report;

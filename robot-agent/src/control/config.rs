@@ -137,8 +137,20 @@ impl Default for FollowConfig {
 
 impl Validate for FollowConfig {
     fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
-        check_range(prefix, "target_distance_m", self.target_distance_m, 0.3, 10.0)?;
-        check_range(prefix, "range_dead_band_m", self.range_dead_band_m, 0.0, 2.0)?;
+        check_range(
+            prefix,
+            "target_distance_m",
+            self.target_distance_m,
+            0.3,
+            10.0,
+        )?;
+        check_range(
+            prefix,
+            "range_dead_band_m",
+            self.range_dead_band_m,
+            0.0,
+            2.0,
+        )?;
         check_range(
             prefix,
             "bearing_dead_band_rad",
@@ -147,7 +159,8 @@ impl Validate for FollowConfig {
             0.5,
         )?;
         self.range_pid.validate(&key_path(prefix, "range_pid"))?;
-        self.bearing_pid.validate(&key_path(prefix, "bearing_pid"))?;
+        self.bearing_pid
+            .validate(&key_path(prefix, "bearing_pid"))?;
         // The P3-AT tops out near 1.2 m/s and 300 deg/s.
         check_range(
             prefix,
@@ -191,8 +204,20 @@ impl Validate for FollowConfig {
             0.01,
             20.0,
         )?;
-        check_range(prefix, "turn_in_place_rad", self.turn_in_place_rad, 0.05, 3.2)?;
-        check_range(prefix, "sigma_range_soft_m", self.sigma_range_soft_m, 0.01, 10.0)?;
+        check_range(
+            prefix,
+            "turn_in_place_rad",
+            self.turn_in_place_rad,
+            0.05,
+            3.2,
+        )?;
+        check_range(
+            prefix,
+            "sigma_range_soft_m",
+            self.sigma_range_soft_m,
+            0.01,
+            10.0,
+        )?;
         check_range(
             prefix,
             "min_forward_gain_scale",
@@ -200,7 +225,13 @@ impl Validate for FollowConfig {
             0.0,
             1.0,
         )?;
-        check_range(prefix, "estimate_timeout_s", self.estimate_timeout_s, 0.05, 10.0)?;
+        check_range(
+            prefix,
+            "estimate_timeout_s",
+            self.estimate_timeout_s,
+            0.05,
+            10.0,
+        )?;
         check_range(
             prefix,
             "estimate_slowdown_after_s",
@@ -262,7 +293,10 @@ mod tests {
             "test",
         )
         .expect_err("slowdown after timeout");
-        assert!(err.to_string().contains("estimate_slowdown_after_s"), "{err}");
+        assert!(
+            err.to_string().contains("estimate_slowdown_after_s"),
+            "{err}"
+        );
     }
 
     #[test]

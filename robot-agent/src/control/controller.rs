@@ -26,7 +26,9 @@
 //! are never exceeded.
 
 use serde::Serialize;
-use sf_shared::wire::{CommandAction, ControllerState, Pose2D, TargetEstimate, TrackState, Twist2D};
+use sf_shared::wire::{
+    CommandAction, ControllerState, Pose2D, TargetEstimate, TrackState, Twist2D,
+};
 
 use super::config::FollowConfig;
 use super::limits::slew;
@@ -468,7 +470,10 @@ impl FollowController {
             if now_ns.saturating_sub(self.engaged_at_ns) < timeout_ns {
                 return self.stop_now(ControllerState::Searching, None);
             }
-            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::NoFreshEstimate));
+            return self.stop_now(
+                ControllerState::SafetyStop,
+                Some(StopReason::NoFreshEstimate),
+            );
         };
         let age_s = now_ns.saturating_sub(received.received_ns) as f64 / NS_PER_S;
         let cap_scale = self.age_scale(age_s);
@@ -522,9 +527,9 @@ impl FollowController {
                 .update(range_error, dt_s, -reverse_max, forward_max)
         };
         let bearing_error = dead_band(target.bearing_rad, self.cfg.bearing_dead_band_rad);
-        let angular_target = self
-            .bearing_pid
-            .update(bearing_error, dt_s, -angular_cap, angular_cap);
+        let angular_target =
+            self.bearing_pid
+                .update(bearing_error, dt_s, -angular_cap, angular_cap);
 
         self.apply(
             linear_target,

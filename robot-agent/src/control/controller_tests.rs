@@ -82,11 +82,15 @@ fn drives_forward_towards_a_far_target_within_limits() {
     for i in 1..=60u64 {
         let now = T0 + i * 50 * MS;
         c.on_feedback(&feedback(now, Pose2D::default()));
-        c.on_estimate(estimate(i, now, 5.0, 0.0), now).expect("valid");
+        c.on_estimate(estimate(i, now, 5.0, 0.0), now)
+            .expect("valid");
         let out = c.step(now);
         assert_eq!(out.state, ControllerState::Following);
         let v = out.command.linear_m_per_s;
-        assert!(v >= previous - 1e-12, "speed fell while far: {v} < {previous}");
+        assert!(
+            v >= previous - 1e-12,
+            "speed fell while far: {v} < {previous}"
+        );
         assert!(
             v - previous <= cfg.linear_accel_m_per_s2 * 0.05 + 1e-9,
             "acceleration limit broken: {previous} -> {v}"
@@ -94,7 +98,10 @@ fn drives_forward_towards_a_far_target_within_limits() {
         assert!(v <= cfg.max_linear_m_per_s + 1e-12);
         previous = v;
     }
-    assert!((previous - cfg.max_linear_m_per_s).abs() < 1e-9, "{previous}");
+    assert!(
+        (previous - cfg.max_linear_m_per_s).abs() < 1e-9,
+        "{previous}"
+    );
 }
 
 #[test]
@@ -163,7 +170,10 @@ fn uncertain_range_softens_the_forward_command() {
     let unsure = speed_with_sigma(0.6);
     assert!(sure > 0.0);
     assert!(unsure < sure * 0.5, "sure {sure}, unsure {unsure}");
-    assert!(unsure > 0.0, "a real but uncertain target is still followed");
+    assert!(
+        unsure > 0.0,
+        "a real but uncertain target is still followed"
+    );
 }
 
 #[test]
@@ -180,7 +190,8 @@ fn odometry_since_capture_moves_the_target() {
             theta_rad: 0.2,
         },
     ));
-    c.on_estimate(estimate(1, T0, 3.0, 0.0), now).expect("valid");
+    c.on_estimate(estimate(1, T0, 3.0, 0.0), now)
+        .expect("valid");
     let out = c.step(now);
     let target = out.target.expect("following");
     assert!(target.compensated);
@@ -205,7 +216,8 @@ fn compensation_can_be_turned_off() {
             ..Pose2D::default()
         },
     ));
-    c.on_estimate(estimate(1, T0, 3.0, 0.0), now).expect("valid");
+    c.on_estimate(estimate(1, T0, 3.0, 0.0), now)
+        .expect("valid");
     let target = c.step(now).target.expect("following");
     assert!(!target.compensated);
     assert!((target.range_m - 3.0).abs() < 1e-12);
@@ -253,7 +265,8 @@ fn fresh_estimates_resume_following_after_a_stale_stop() {
     assert_eq!(out.state, ControllerState::SafetyStop);
     let now = later + 50 * MS;
     c.on_feedback(&feedback(now, Pose2D::default()));
-    c.on_estimate(estimate((now - T0) / MS, now, 4.0, 0.0), now).expect("valid");
+    c.on_estimate(estimate((now - T0) / MS, now, 4.0, 0.0), now)
+        .expect("valid");
     assert_eq!(c.step(now).state, ControllerState::Following);
 }
 
@@ -273,14 +286,16 @@ fn losing_the_server_stops_at_once_and_recovers() {
     assert!(out.command.linear_m_per_s > 0.3);
     c.on_server_liveliness(false);
     let now = T0 + 41 * 50 * MS;
-    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.1), now).expect("valid");
+    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.1), now)
+        .expect("valid");
     let out = c.step(now);
     assert_eq!(out.state, ControllerState::SafetyStop);
     assert_eq!(out.reason, Some(StopReason::ServerLost));
     assert_eq!(out.command, Twist2D::default());
     c.on_server_liveliness(true);
     let now = now + 50 * MS;
-    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.1), now).expect("valid");
+    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.1), now)
+        .expect("valid");
     assert_eq!(c.step(now).state, ControllerState::Following);
 }
 
@@ -293,7 +308,8 @@ fn e_stop_latches_until_cleared_and_restarted() {
         c.on_command(&CommandAction::EStop, now),
         CommandOutcome::Applied
     );
-    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now).expect("valid");
+    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
+        .expect("valid");
     let out = c.step(now);
     assert_eq!(out.state, ControllerState::EStopped);
     assert_eq!(out.command, Twist2D::default());
@@ -331,7 +347,8 @@ fn stall_and_bumper_stop_and_latch_until_restart() {
             bumpers,
             ..feedback(now, Pose2D::default())
         });
-        c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now).expect("valid");
+        c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
+            .expect("valid");
         let out = c.step(now);
         assert_eq!(out.state, ControllerState::SafetyStop);
         assert_eq!(out.reason, Some(reason));
@@ -355,14 +372,16 @@ fn hardware_estop_and_link_loss_stop_the_robot() {
         hardware_estop: true,
         ..feedback(now, Pose2D::default())
     });
-    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now).expect("valid");
+    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
+        .expect("valid");
     assert_eq!(c.step(now).reason, Some(StopReason::HardwareEStop));
 
     let mut c = engaged(FollowConfig::default());
     run_static(&mut c, T0, 20, 5.0, 0.0);
     c.on_link_lost();
     let now = T0 + 21 * 50 * MS;
-    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now).expect("valid");
+    c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
+        .expect("valid");
     let out = c.step(now);
     assert_eq!(out.reason, Some(StopReason::LinkDown));
     assert_eq!(out.command, Twist2D::default());
@@ -380,7 +399,8 @@ fn lost_target_means_searching_and_decelerating() {
         c.on_feedback(&feedback(now, Pose2D::default()));
         let mut e = estimate((now - T0) / MS, now, f64::NAN, f64::NAN);
         e.state = TrackState::Lost;
-        c.on_estimate(e, now).expect("lost estimates need no position");
+        c.on_estimate(e, now)
+            .expect("lost estimates need no position");
         let out = c.step(now);
         assert_eq!(out.state, ControllerState::Searching);
         let v = out.command.linear_m_per_s;
@@ -410,7 +430,8 @@ fn unusable_estimates_are_refused() {
         c.on_estimate(estimate(1, now + 1_000 * MS, 3.0, 0.0), now),
         Err(EstimateRejected::FromTheFuture { .. })
     ));
-    c.on_estimate(estimate(5, now, 3.0, 0.0), now).expect("valid");
+    c.on_estimate(estimate(5, now, 3.0, 0.0), now)
+        .expect("valid");
     assert!(matches!(
         c.on_estimate(estimate(4, now, 3.0, 0.0), now),
         Err(EstimateRejected::OutOfOrder { .. })

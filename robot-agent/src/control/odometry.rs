@@ -167,7 +167,11 @@ mod tests {
     use std::f64::consts::{FRAC_PI_2, PI};
 
     fn pose(x_m: f64, y_m: f64, theta_rad: f64) -> Pose2D {
-        Pose2D { x_m, y_m, theta_rad }
+        Pose2D {
+            x_m,
+            y_m,
+            theta_rad,
+        }
     }
 
     fn close(a: f64, b: f64) -> bool {

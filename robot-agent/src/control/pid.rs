@@ -129,9 +129,16 @@ mod tests {
         }
         // The integral stayed small, so the output leaves saturation as soon
         // as the error reverses instead of after a long unwinding.
-        assert!(pid.integral() < 1.0, "integral wound up to {}", pid.integral());
+        assert!(
+            pid.integral() < 1.0,
+            "integral wound up to {}",
+            pid.integral()
+        );
         let out = pid.update(-0.5, 0.05, -1.0, 1.0);
-        assert!(out < 0.5, "output {out} still dominated by a wound-up integral");
+        assert!(
+            out < 0.5,
+            "output {out} still dominated by a wound-up integral"
+        );
     }
 
     #[test]

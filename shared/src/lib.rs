@@ -10,6 +10,8 @@
 
 pub mod assignment;
 pub mod config;
+#[cfg(feature = "zenoh")]
+pub mod fleet;
 pub mod geometry;
 pub mod keys;
 pub mod pairing;

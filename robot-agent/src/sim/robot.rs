@@ -144,8 +144,9 @@ pub struct SimSnapshot {
     pub motors_enabled: bool,
     /// The watchdog has stopped the robot.
     pub watchdog_tripped: bool,
-    /// Times a tripped watchdog was cleared by a packet that left a
-    /// non-zero pre-trip setpoint in force: the real robot's hazard.
+    /// Times a tripped watchdog was cleared by packets that left a non-zero
+    /// pre-trip setpoint in force until the next physics step (5 ms): the
+    /// real robot's revive-at-last-speed hazard.
     pub revivals: u32,
     /// Times the watchdog tripped.
     pub watchdog_trips: u32,
@@ -221,7 +222,9 @@ pub struct SimRobot {
     rot_decel: f64,
     estopping: bool,
     tripped: bool,
-    revive_check: Option<(f64, f64)>,
+    /// After a trip: which old non-zero setpoints (speed, turn) no packet has
+    /// replaced yet. A physics step with one still pending is a revival.
+    revive_pending: Option<(bool, bool)>,
     log: VecDeque<(Duration, ClientCommand)>,
     snap: SimSnapshot,
 }
@@ -264,7 +267,7 @@ impl SimRobot {
             rot_decel: 0.0,
             estopping: false,
             tripped: false,
-            revive_check: None,
+            revive_pending: None,
             log: VecDeque::new(),
             snap: SimSnapshot {
                 now: Duration::ZERO,
@@ -460,9 +463,20 @@ impl SimRobot {
             (Open, _) => {
                 if self.tripped {
                     self.tripped = false;
-                    self.revive_check = Some((self.set_v, self.set_w));
+                    self.revive_pending = Some((self.set_v != 0.0, self.set_w != 0.0));
                 }
                 self.command(&c);
+                if let Some((v, w)) = self.revive_pending {
+                    let (v, w) = match c.cmd {
+                        num::VEL => (false, w),
+                        num::RVEL => (v, false),
+                        num::VEL2 | num::STOP | num::E_STOP | num::CLOSE | num::ENABLE => {
+                            (false, false)
+                        }
+                        _ => (v, w),
+                    };
+                    self.revive_pending = (v || w).then_some((v, w));
+                }
             }
         }
     }
@@ -598,12 +612,14 @@ impl SimRobot {
             self.snap.watchdog_trips += 1;
             self.snap.last_trip_at = Some(self.now);
         }
-        if let Some((v0, w0)) = self.revive_check.take() {
-            let revived_v = v0 != 0.0 && self.set_v == v0;
-            let revived_w = w0 != 0.0 && self.set_w == w0;
-            if revived_v || revived_w {
-                self.snap.revivals += 1;
-            }
+        if self.revive_pending.take().is_some() {
+            // A packet cleared the trip but left an old setpoint in force:
+            // the real robot now accelerates back to it.
+            self.snap.revivals += 1;
+        }
+        if self.faults.estop_button {
+            // The red button cuts motor power; ENABLE is needed after release.
+            self.motors = false;
         }
         let was_moving = self.v_mm_s != 0.0 || self.w_deg_s != 0.0;
         let can_move = self.state == SimLinkState::Open

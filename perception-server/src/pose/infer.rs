@@ -571,13 +571,16 @@ fn pack(
 /// stretch, so the edges of the two images coincide and the map is a pure
 /// per-axis scale (OpenCV's own resize is centre-aligned in the same way).
 pub fn scale_people(people: &mut [Person], input_size: (usize, usize), image_size: (usize, usize)) {
-    let sx = image_size.0 as f32 / input_size.0.max(1) as f32;
-    let sy = image_size.1 as f32 / input_size.1.max(1) as f32;
+    // Multiply before dividing, in f64: edges map to edges exactly
+    // (368 * 480 / 368 is 480, while 368 * (480 / 368) in f32 is not).
+    let scale = |v: f32, image: usize, input: usize| {
+        (f64::from(v) * image as f64 / input.max(1) as f64) as f32
+    };
     for person in people {
         for keypoint in person.keypoints.iter_mut().flatten() {
             *keypoint = Keypoint {
-                x: keypoint.x * sx,
-                y: keypoint.y * sy,
+                x: scale(keypoint.x, image_size.0, input_size.0),
+                y: scale(keypoint.y, image_size.1, input_size.1),
                 score: keypoint.score,
             };
         }

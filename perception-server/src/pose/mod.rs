@@ -14,6 +14,7 @@ pub mod decode;
 pub mod infer;
 pub mod layout;
 pub mod model;
+pub mod pipeline;
 
 /// Memory order of one image's network output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

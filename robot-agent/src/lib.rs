@@ -7,6 +7,7 @@
 
 pub mod arcos;
 pub mod capture;
+pub mod commands;
 pub mod control;
 pub mod pioneer;
 pub mod report;

@@ -6,7 +6,9 @@
 //! rig ([`geometry`], [`render`]), so the true range and bearing of every
 //! person are known for each frame. A scenario file ([`scenario`]) says who
 //! walks where, and how the light changes; [`world`] loads it and renders
-//! the pair the robot sees from its true pose at any time.
+//! the pair the robot sees from its true pose at any time; [`source`] is
+//! that as the agent's camera ([`crate::capture::StereoSource`]), on a
+//! real-time or a lock-step clock.
 //!
 //! Geometry and scenario logic are pure; images are OpenCV `Mat`s (8-bit
 //! BGR, as the capture path hands them on).
@@ -15,6 +17,7 @@ pub mod appearance;
 pub mod geometry;
 pub mod render;
 pub mod scenario;
+pub mod source;
 pub mod world;
 
 use std::path::PathBuf;
@@ -23,6 +26,7 @@ pub use appearance::{builtin_appearance, default_asset_dirs, Appearance, Appeara
 pub use geometry::{Eye, ImageRect, RobotPose};
 pub use render::{composite_pair, Backdrop, PersonTruth, PlacedPerson, RenderedPair, SceneView};
 pub use scenario::{PersonRole, Scenario};
+pub use source::{FixedPose, LockStepGate, Pacing, PoseProvider, SimStereoSource, TruthLog};
 pub use world::{PersonState, World};
 
 /// A failure to load or render the simulated world.

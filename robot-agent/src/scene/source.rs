@@ -1,0 +1,344 @@
+//! The simulated scene as a camera: a [`StereoSource`] that renders the
+//! pair the robot would see from the simulated Pioneer's true pose.
+//!
+//! Two clocks. [`Pacing::RealTime`] (the demo): frames come at the
+//! scenario's rate on the wall clock, and a consumer that falls behind
+//! misses frames, as with real webcams. [`Pacing::LockStep`] (tests): frame
+//! `n` is only rendered once the estimate for frame `n-1` has come back
+//! (or a timeout passed), and scenario time advances exactly one frame
+//! period per frame, so a slow CPU changes how long a run takes, not what
+//! the perception server sees. Whoever receives estimates reports them to
+//! the [`LockStepGate`].
+//!
+//! Every rendered frame's truth goes to a [`TruthLog`], keyed by its
+//! capture time (what the server echoes in `TargetEstimate::capture_ns`),
+//! for the run report.
+
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+use sf_shared::unix_time_ns;
+
+use super::geometry::RobotPose;
+use super::world::World;
+use crate::capture::{CaptureError, CapturedPair, StereoSource};
+use crate::report::{FrameRecord, PersonFrame};
+use crate::sim::SimHandle;
+
+/// The robot's true state, as the simulation knows it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RobotTruth {
+    /// True pose in the world (the simulated robot starts at the origin).
+    pub pose: RobotPose,
+    /// True forward speed, m/s.
+    pub speed_mps: f64,
+}
+
+/// Where the robot really is.
+pub trait PoseProvider: Send {
+    /// The robot's true state now.
+    fn robot_truth(&self) -> RobotTruth;
+}
+
+impl PoseProvider for SimHandle {
+    fn robot_truth(&self) -> RobotTruth {
+        let snapshot = self.snapshot();
+        RobotTruth {
+            pose: RobotPose {
+                x_m: snapshot.true_pose.x_m,
+                y_m: snapshot.true_pose.y_m,
+                heading_rad: snapshot.true_pose.theta_rad,
+            },
+            speed_mps: snapshot.speed_mm_per_s / 1000.0,
+        }
+    }
+}
+
+/// A robot that does not move (for tests and stills).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FixedPose(pub RobotPose);
+
+impl PoseProvider for FixedPose {
+    fn robot_truth(&self) -> RobotTruth {
+        RobotTruth {
+            pose: self.0,
+            speed_mps: 0.0,
+        }
+    }
+}
+
+/// Shared state of the lock-step clock: the newest capture time answered.
+#[derive(Debug, Clone)]
+pub struct LockStepGate {
+    inner: Arc<(Mutex<u64>, Condvar)>,
+    timeout: Duration,
+}
+
+impl LockStepGate {
+    /// A gate that waits at most `timeout` for each estimate (a lost frame
+    /// must not stall the run forever).
+    pub fn new(timeout: Duration) -> Self {
+        Self {
+            inner: Arc::new((Mutex::new(0), Condvar::new())),
+            timeout,
+        }
+    }
+
+    /// An estimate for the frame captured at `capture_ns` arrived (this
+    /// answers every earlier frame too).
+    pub fn answered(&self, capture_ns: u64) {
+        let (lock, signal) = &*self.inner;
+        let mut newest = lock.lock().unwrap_or_else(|p| p.into_inner());
+        if capture_ns > *newest {
+            *newest = capture_ns;
+        }
+        signal.notify_all();
+    }
+
+    /// Waits until the frame captured at `capture_ns` is answered; false
+    /// when the timeout passed first.
+    pub fn wait_for(&self, capture_ns: u64) -> bool {
+        let (lock, signal) = &*self.inner;
+        let newest = lock.lock().unwrap_or_else(|p| p.into_inner());
+        let (newest, _) = signal
+            .wait_timeout_while(newest, self.timeout, |newest| *newest < capture_ns)
+            .unwrap_or_else(|p| p.into_inner());
+        *newest >= capture_ns
+    }
+}
+
+/// How the scene advances.
+#[derive(Debug, Clone)]
+pub enum Pacing {
+    /// Frames on the wall clock at the scenario's rate.
+    RealTime,
+    /// Each frame waits for the previous one's estimate.
+    LockStep(LockStepGate),
+}
+
+/// The truth of every rendered frame, shared with whoever writes the report.
+#[derive(Debug, Clone, Default)]
+pub struct TruthLog {
+    records: Arc<Mutex<Vec<(u64, FrameRecord)>>>,
+    timeouts: Arc<Mutex<u64>>,
+}
+
+impl TruthLog {
+    fn push(&self, capture_ns: u64, record: FrameRecord) {
+        self.records
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((capture_ns, record));
+    }
+
+    /// `(capture_ns, record)` of every frame so far, in order.
+    pub fn records(&self) -> Vec<(u64, FrameRecord)> {
+        self.records
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    /// The frame captured at `capture_ns`, if it was rendered here.
+    pub fn sequence_of(&self, capture_ns: u64) -> Option<u64> {
+        self.records
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+            .find(|(ns, _)| *ns == capture_ns)
+            .map(|(_, r)| r.sequence)
+    }
+
+    /// Lock-step waits that ran into the timeout.
+    pub fn lockstep_timeouts(&self) -> u64 {
+        *self.timeouts.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// The simulated stereo camera.
+pub struct SimStereoSource {
+    world: Arc<World>,
+    robot: Box<dyn PoseProvider>,
+    pacing: Pacing,
+    truth: TruthLog,
+    next_frame: u64,
+    start: Option<Instant>,
+    last_capture_ns: Option<u64>,
+}
+
+impl std::fmt::Debug for SimStereoSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimStereoSource")
+            .field("scenario", &self.world.scenario().name)
+            .field("pacing", &self.pacing)
+            .field("next_frame", &self.next_frame)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimStereoSource {
+    /// A camera in `world` on the robot `robot`, advancing by `pacing`.
+    pub fn new(world: Arc<World>, robot: Box<dyn PoseProvider>, pacing: Pacing) -> Self {
+        Self {
+            world,
+            robot,
+            pacing,
+            truth: TruthLog::default(),
+            next_frame: 0,
+            start: None,
+            last_capture_ns: None,
+        }
+    }
+
+    /// The truth log this source fills.
+    pub fn truth_log(&self) -> TruthLog {
+        self.truth.clone()
+    }
+
+    /// The frame to render next and its scenario time; sleeps (real time)
+    /// or waits for the previous estimate (lock-step) first.
+    fn advance(&mut self) -> (u64, f64) {
+        let period_s = self.world.scenario().frame_period_s();
+        match &self.pacing {
+            Pacing::RealTime => {
+                let start = *self.start.get_or_insert_with(Instant::now);
+                // A consumer that falls behind misses frames, as with webcams.
+                let due = (start.elapsed().as_secs_f64() / period_s).ceil() as u64;
+                let frame = self.next_frame.max(due);
+                let at = start + Duration::from_secs_f64(frame as f64 * period_s);
+                if let Some(wait) = at.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(wait);
+                }
+                (frame, frame as f64 * period_s)
+            }
+            Pacing::LockStep(gate) => {
+                if let Some(previous) = self.last_capture_ns {
+                    if !gate.wait_for(previous) {
+                        *self
+                            .truth
+                            .timeouts
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner()) += 1;
+                    }
+                }
+                let frame = self.next_frame;
+                (frame, frame as f64 * period_s)
+            }
+        }
+    }
+}
+
+impl StereoSource for SimStereoSource {
+    fn next_pair(&mut self) -> Result<CapturedPair, CaptureError> {
+        let (frame, t_s) = self.advance();
+        if frame >= self.world.scenario().frame_count() {
+            return Err(CaptureError::EndOfStream(self.describe()));
+        }
+        let robot = self.robot.robot_truth();
+        let pair = self
+            .world
+            .render(robot.pose, t_s, frame)
+            .map_err(|err| CaptureError::Grab {
+                what: self.describe(),
+                detail: err.to_string(),
+            })?;
+        let left_capture_ns = unix_time_ns();
+        let skew_ns = (self.world.scenario().camera.right_skew_s * 1e9) as i64;
+        let right_capture_ns = left_capture_ns.saturating_add_signed(skew_ns);
+        self.truth.push(
+            left_capture_ns,
+            frame_record(&self.world, frame, t_s, robot, &pair.truth),
+        );
+        self.next_frame = frame + 1;
+        self.last_capture_ns = Some(left_capture_ns);
+        Ok(CapturedPair {
+            left: pair.left,
+            right: pair.right,
+            left_capture_ns,
+            right_capture_ns,
+        })
+    }
+
+    fn describe(&self) -> String {
+        let pacing = match self.pacing {
+            Pacing::RealTime => "real time",
+            Pacing::LockStep(_) => "lock-step",
+        };
+        format!("sim scenario {} ({pacing})", self.world.scenario().name)
+    }
+
+    fn is_live(&self) -> bool {
+        // It paces itself in both modes.
+        true
+    }
+}
+
+/// The report's record of one rendered frame.
+pub fn frame_record(
+    world: &World,
+    sequence: u64,
+    t_s: f64,
+    robot: RobotTruth,
+    truth: &[super::render::PersonTruth],
+) -> FrameRecord {
+    let people = world
+        .people()
+        .iter()
+        .zip(truth)
+        .enumerate()
+        .map(|(person, (p, truth))| {
+            let (x_m, y_m) = p.spec.position_at(t_s);
+            PersonFrame {
+                person,
+                x_m,
+                y_m,
+                range_m: truth.range_m,
+                left_m: truth.left_m,
+                distance_m: truth.distance_m,
+                visible: truth.visible(),
+                walking: p.spec.is_walking_at(t_s),
+            }
+        })
+        .collect();
+    FrameRecord {
+        sequence,
+        t_s,
+        robot_x_m: robot.pose.x_m,
+        robot_y_m: robot.pose.y_m,
+        robot_heading_rad: robot.pose.heading_rad,
+        robot_speed_mps: robot.speed_mps,
+        people,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gate_releases_on_answer_and_times_out_without() {
+        let gate = LockStepGate::new(Duration::from_millis(20));
+        assert!(!gate.wait_for(5));
+        gate.answered(7);
+        assert!(gate.wait_for(5));
+        assert!(gate.wait_for(7));
+        assert!(!gate.wait_for(8));
+        // An older answer does not move it back.
+        gate.answered(3);
+        assert!(gate.wait_for(7));
+    }
+
+    #[test]
+    fn gate_wakes_a_waiting_thread() {
+        let gate = LockStepGate::new(Duration::from_secs(30));
+        let waiter = {
+            let gate = gate.clone();
+            std::thread::Builder::new()
+                .name("gate-waiter".into())
+                .spawn(move || gate.wait_for(42))
+                .expect("spawn")
+        };
+        gate.answered(42);
+        assert!(waiter.join().expect("join"));
+    }
+}

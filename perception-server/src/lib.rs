@@ -1,7 +1,11 @@
 //! The perception server: finds people in each camera image, identifies the
 //! target, fuses the two views into range and bearing, and tracks it.
 
+pub mod calib;
+pub mod commands;
 pub mod detect;
 pub mod fusion;
+pub mod ident;
 pub mod pose;
+pub mod server;
 pub mod track;

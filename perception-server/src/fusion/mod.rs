@@ -12,7 +12,9 @@
 //! * [`FusionMethod::Keypoints`], ours and the default: per-keypoint
 //!   disparities of matched body parts, each checked against the epipolar
 //!   constraint of a rectified rig (same row within a tolerance), combined by
-//!   a weighted median; the spread of the disparities gives `sigma_Z`. A box
+//!   a weighted mean of those near the weighted median (robust to a
+//!   misplaced keypoint, and not snapped to the decoder's ~3 px keypoint
+//!   grid as a plain median is); their spread gives `sigma_Z`. A box
 //!   centre moves whenever one view misses an extremity (a wrist, an ankle)
 //!   that the other found; matched keypoints do not have that failure.
 //!
@@ -22,6 +24,8 @@
 //! inside the range limits. The module is pure: people and similarities in,
 //! numbers or a typed refusal out.
 
+pub mod composite;
+pub mod refine;
 pub mod skew;
 mod stats;
 pub mod synthetic;
@@ -153,9 +157,16 @@ pub struct FusionConfig {
     /// Smallest disparity standard deviation reported, pixels: the keypoint
     /// localisation limit, and the whole estimate for `centre`.
     pub disparity_sigma_floor_px: f64,
+    /// Per-keypoint disparities further than this (or 2.5 robust sigmas,
+    /// if more) from their median are outliers and left out of the mean,
+    /// pixels. At least the decoder's keypoint grid (about 3 px).
+    pub outlier_band_px: f64,
     /// Largest capture skew that is corrected; above it a pair is refused,
     /// because the target's image velocity cannot be extrapolated that far.
     pub max_skew_ms: f64,
+    /// Sub-pixel refinement of keypoint disparities by patch matching
+    /// (`keypoints` method, applied by the server and `locate`).
+    pub refine: refine::RefineConfig,
 }
 
 impl Default for FusionConfig {
@@ -171,7 +182,9 @@ impl Default for FusionConfig {
             min_similarity: 0.5,
             ambiguity_margin: 0.05,
             disparity_sigma_floor_px: 0.5,
+            outlier_band_px: 4.0,
             max_skew_ms: 100.0,
+            refine: refine::RefineConfig::default(),
         }
     }
 }
@@ -232,7 +245,9 @@ impl Validate for FusionConfig {
             0.01,
             50.0,
         )?;
-        check_range(prefix, "max_skew_ms", self.max_skew_ms, 0.0, 1000.0)
+        check_range(prefix, "outlier_band_px", self.outlier_band_px, 0.0, 100.0)?;
+        check_range(prefix, "max_skew_ms", self.max_skew_ms, 0.0, 1000.0)?;
+        self.refine.validate(&key_path(prefix, "refine"))
     }
 }
 
@@ -454,8 +469,8 @@ pub fn fuse_pair(
                 .map(|m| (m.mid_column_px(), m.weight()))
                 .collect();
             let (Some(disparity), Some(column)) = (
-                stats::weighted_median(&disparities),
-                stats::weighted_median(&columns),
+                stats::robust_mean(&disparities, config.outlier_band_px),
+                stats::robust_mean(&columns, config.outlier_band_px),
             ) else {
                 // Every weight was zero (score threshold 0 and zero scores).
                 return Err(FusionError::TooFewKeypoints {
@@ -463,11 +478,9 @@ pub fn fuse_pair(
                     needed: config.min_matched_keypoints,
                 });
             };
-            let spread =
-                stats::MAD_TO_SIGMA * stats::weighted_mad(&disparities, disparity).unwrap_or(0.0);
-            // The median of n Gaussian samples has sigma ~1.2533 * s / sqrt(n).
-            let n = inliers.len() as f64;
-            let sigma = (1.2533 * spread / n.sqrt()).max(config.disparity_sigma_floor_px);
+            let sigma = (disparity.spread / (disparity.kept as f64).sqrt())
+                .max(config.disparity_sigma_floor_px);
+            let (disparity, column) = (disparity.mean, column.mean);
             (disparity, sigma, column, inliers.len())
         }
         FusionMethod::Centre => {

@@ -48,6 +48,48 @@ pub(crate) fn weighted_mad(samples: &[(f64, f64)], centre: f64) -> Option<f64> {
     weighted_median(&deviations)
 }
 
+/// A robust weighted mean and its spread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct RobustMean {
+    /// Weighted mean of the samples near the median.
+    pub mean: f64,
+    /// Weighted standard deviation of those samples.
+    pub spread: f64,
+    /// How many samples were kept.
+    pub kept: usize,
+}
+
+/// Weighted mean of the samples within a band around the weighted median:
+/// `max(2.5 * 1.4826 * MAD, min_band)`. The median alone rejects outliers
+/// but snaps to one sample, and the pose decoder reports keypoints on a
+/// grid of about 3 px, so a median disparity is quantised to that grid; the
+/// mean of the samples near it is not. `min_band` keeps every sample of a
+/// tight, quantised cluster (where the MAD can be 0).
+pub(crate) fn robust_mean(samples: &[(f64, f64)], min_band: f64) -> Option<RobustMean> {
+    let median = weighted_median(samples)?;
+    let band = (2.5 * MAD_TO_SIGMA * weighted_mad(samples, median).unwrap_or(0.0)).max(min_band);
+    let kept: Vec<(f64, f64)> = samples
+        .iter()
+        .copied()
+        .filter(|(v, w)| v.is_finite() && w.is_finite() && *w > 0.0 && (v - median).abs() <= band)
+        .collect();
+    let total: f64 = kept.iter().map(|(_, w)| w).sum();
+    if kept.is_empty() || total <= 0.0 {
+        return None;
+    }
+    let mean = kept.iter().map(|(v, w)| v * w).sum::<f64>() / total;
+    let variance = kept
+        .iter()
+        .map(|(v, w)| w * (v - mean).powi(2))
+        .sum::<f64>()
+        / total;
+    Some(RobustMean {
+        mean,
+        spread: variance.max(0.0).sqrt(),
+        kept: kept.len(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,6 +124,25 @@ mod tests {
         assert!((m_clean - m_dirty).abs() <= 0.2, "{m_clean} vs {m_dirty}");
         let mad = weighted_mad(&dirty, m_dirty).unwrap();
         assert!(mad < 1.0, "{mad}");
+    }
+
+    #[test]
+    fn robust_mean_averages_a_quantised_cluster_and_drops_an_outlier() {
+        // Disparities on a 3 px grid around a true 28: the median is 27,
+        // the mean of the cluster is closer; the 60 px outlier is dropped.
+        let s = [
+            (27.0, 1.0),
+            (27.0, 1.0),
+            (30.0, 1.0),
+            (27.0, 1.0),
+            (30.0, 1.0),
+            (60.0, 1.0),
+        ];
+        let m = robust_mean(&s, 4.0).unwrap();
+        assert_eq!(m.kept, 5);
+        assert!((m.mean - 28.2).abs() < 1e-9, "{}", m.mean);
+        assert!(m.spread > 1.0 && m.spread < 2.0, "{}", m.spread);
+        assert_eq!(robust_mean(&[], 4.0), None);
     }
 
     #[test]

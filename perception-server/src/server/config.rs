@@ -1,0 +1,214 @@
+//! The perception server's config file (`perception-server run --config`).
+//!
+//! ```toml
+//! [server]                  # this file's own section
+//! robots = ["p3at-1"]       # liveliness declared at start; others on first frame
+//! template_dir = "templates"  # <robot>.json read at start, written by enrolment
+//! [server.templates]        # per-robot template files (override template_dir)
+//! p3at-1 = "templates/p3at-1.json"
+//! [zenoh]   # sf_shared::config::ZenohSettings
+//! [rig]     # sf_shared::config::RigConfig (the paper's rig by default)
+//! [pose]    # pose::pipeline::PoseConfig
+//! [ident]   # ident::IdentConfig, used to enrol (a template carries its own)
+//! [fusion]  # fusion::FusionConfig
+//! [track]   # track::TrackConfig
+//! ```
+//!
+//! Relative paths are resolved against the config file's folder.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sf_shared::config::{check_range, key_path, ConfigError, RigConfig, Validate, ZenohSettings};
+use sf_shared::keys::validate_name;
+
+use crate::fusion::FusionConfig;
+use crate::ident::IdentConfig;
+use crate::pose::pipeline::PoseConfig;
+use crate::track::TrackConfig;
+
+/// The `[server]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerSection {
+    /// Node name in telemetry and liveliness keys.
+    pub node_name: String,
+    /// Robots served from the start (liveliness declared, templates loaded);
+    /// any other robot is served from its first frame.
+    pub robots: Vec<String>,
+    /// Most robots served at once; frames of further robots are dropped and
+    /// counted.
+    pub max_robots: usize,
+    /// Folder of templates named `<robot>.json`; enrolment writes there.
+    pub template_dir: Option<PathBuf>,
+    /// Template file of a robot (takes precedence over `template_dir`).
+    pub templates: BTreeMap<String, PathBuf>,
+    /// Stereo calibration (our TOML or OpenCV YAML/XML); without it the
+    /// `[rig]` pinhole model is used and the images are taken as rectified.
+    pub calibration: Option<PathBuf>,
+    /// Telemetry period, seconds.
+    pub telemetry_period_s: f64,
+}
+
+impl Default for ServerSection {
+    fn default() -> Self {
+        Self {
+            node_name: "perception-server".into(),
+            robots: Vec::new(),
+            max_robots: 16,
+            template_dir: None,
+            templates: BTreeMap::new(),
+            calibration: None,
+            telemetry_period_s: 1.0,
+        }
+    }
+}
+
+impl Validate for ServerSection {
+    fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let name_error = |key: &str, err: sf_shared::keys::InvalidName| ConfigError::OutOfRange {
+            key: key_path(prefix, key),
+            value: format!("{:?}", err.name),
+            allowed: err.to_string(),
+        };
+        validate_name("node name", &self.node_name).map_err(|e| name_error("node_name", e))?;
+        for robot in self.robots.iter().chain(self.templates.keys()) {
+            validate_name("robot id", robot).map_err(|e| name_error("robots", e))?;
+        }
+        check_range(prefix, "max_robots", self.max_robots, 1, 1024)?;
+        check_range(
+            prefix,
+            "telemetry_period_s",
+            self.telemetry_period_s,
+            0.05,
+            3600.0,
+        )
+    }
+}
+
+/// The whole file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// Server settings.
+    pub server: ServerSection,
+    /// How to join zenoh.
+    pub zenoh: ZenohSettings,
+    /// The rig's pinhole model (used when there is no calibration).
+    pub rig: RigConfig,
+    /// The pose network and decoder.
+    pub pose: PoseConfig,
+    /// Identification settings for enrolment.
+    pub ident: IdentConfig,
+    /// Stereo fusion.
+    pub fusion: FusionConfig,
+    /// The tracker.
+    pub track: TrackConfig,
+}
+
+impl Validate for ServerConfig {
+    fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        self.server.validate(&key_path(prefix, "server"))?;
+        self.zenoh.validate(&key_path(prefix, "zenoh"))?;
+        self.rig.validate(&key_path(prefix, "rig"))?;
+        self.pose.validate(&key_path(prefix, "pose"))?;
+        self.ident.validate(&key_path(prefix, "ident"))?;
+        self.fusion.validate(&key_path(prefix, "fusion"))?;
+        self.track.validate(&key_path(prefix, "track"))
+    }
+}
+
+impl ServerConfig {
+    /// Reads, validates and resolves relative paths against the file's folder.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let mut config: Self = sf_shared::config::load_toml(path)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        config.resolve_paths(base);
+        Ok(config)
+    }
+
+    /// Makes every relative path in the file relative to `base`.
+    pub fn resolve_paths(&mut self, base: &Path) {
+        let resolve = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        };
+        if let Some(dir) = self.server.template_dir.as_mut() {
+            resolve(dir);
+        }
+        for file in self.server.templates.values_mut() {
+            resolve(file);
+        }
+        if let Some(file) = self.server.calibration.as_mut() {
+            resolve(file);
+        }
+        if let Some(file) = self.zenoh.config_file.as_mut() {
+            resolve(file);
+        }
+    }
+
+    /// The template file of `robot`, if one is configured.
+    pub fn template_path(&self, robot: &str) -> Option<PathBuf> {
+        self.server.templates.get(robot).cloned().or_else(|| {
+            self.server
+                .template_dir
+                .as_ref()
+                .map(|dir| dir.join(format!("{robot}.json")))
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_file_is_a_valid_paper_rig_server() {
+        let config: ServerConfig = sf_shared::config::from_toml_str("", "test").expect("valid");
+        assert_eq!(
+            config.rig.pinhole(),
+            sf_shared::geometry::PinholeRig::paper()
+        );
+        assert_eq!(config.server.node_name, "perception-server");
+    }
+
+    #[test]
+    fn a_bad_robot_name_names_its_key() {
+        let err = sf_shared::config::from_toml_str::<ServerConfig>(
+            "[server]\nrobots = [\"a/b\"]\n",
+            "test",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("server.robots"), "{err}");
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        let err =
+            sf_shared::config::from_toml_str::<ServerConfig>("[fusion]\nmethod_x = 1\n", "test")
+                .unwrap_err()
+                .to_string();
+        assert!(err.contains("method_x"), "{err}");
+    }
+
+    #[test]
+    fn relative_paths_follow_the_config_file_and_templates_resolve_per_robot() {
+        let mut config: ServerConfig = sf_shared::config::from_toml_str(
+            "[server]\ntemplate_dir = \"t\"\n[server.templates]\nr2 = \"/abs/r2.json\"\n",
+            "test",
+        )
+        .expect("valid");
+        config.resolve_paths(Path::new("/etc/sf"));
+        assert_eq!(
+            config.template_path("r1"),
+            Some(PathBuf::from("/etc/sf/t/r1.json"))
+        );
+        assert_eq!(
+            config.template_path("r2"),
+            Some(PathBuf::from("/abs/r2.json"))
+        );
+    }
+}

@@ -1,0 +1,636 @@
+//! The I/O shell of the server: zenoh in, the worker thread, zenoh out.
+//!
+//! ```text
+//!  follow/*/stereo ──callback──► Inbox: FramePairer ─► newest pair per robot
+//!  follow/*/cmd    ──callback──►        enrolment requests (bounded)
+//!  follow/*/enroll ──queryable─►        (with a reply channel)
+//!                                   │ Condvar
+//!                                   ▼
+//!                     worker thread "perception": Perception::process
+//!                                   │
+//!  follow/<r>/target  ◄── TargetEstimate per processed frame
+//!  follow/<r>/telemetry/<node> ◄── counters, gauges (per-stage ms, skew)
+//!  follow/<r>/alive/<node>      liveliness token per robot served
+//! ```
+//!
+//! The inbox holds at most one complete pair per robot: a newer pair
+//! replaces the waiting one (counted as superseded), so a slow network or a
+//! slow CPU costs frames, never latency or memory. Robots are served in
+//! turn, oldest waiting frame first. Every payload that does not decode is
+//! counted under its robot and skipped; nothing from outside stops the
+//! server. Inference and OpenCV are synchronous, so they run on their own
+//! named thread; zenoh's callbacks only move data.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use sf_shared::keys::{self, RobotKeys};
+use sf_shared::pairing::{FramePairer, PairerConfig};
+use sf_shared::wire::{self, Command, CommandAction, MessageKind, StereoFrame, Telemetry};
+use zenoh::bytes::Encoding;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
+
+use super::config::ServerConfig;
+use super::pipeline::{EnrolReply, Perception, RobotState};
+use crate::calib::{CalibError, StereoCalibration};
+use crate::pose::pipeline::{PoseError, PosePipeline};
+
+/// The key of the enrolment queryable of a robot: `follow/<robot>/enroll`.
+pub fn enroll_key(robot: &RobotKeys) -> String {
+    format!("{}/{}/enroll", keys::ROOT, robot.robot_id())
+}
+
+/// `follow/*/enroll`: every robot's enrolment queryable.
+pub fn all_enroll() -> String {
+    format!("{}/*/enroll", keys::ROOT)
+}
+
+/// `follow/*/cmd`: every robot's commands.
+pub fn all_cmd() -> String {
+    format!("{}/*/cmd", keys::ROOT)
+}
+
+/// Why the server could not start or stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The zenoh session.
+    #[error(transparent)]
+    Session(#[from] sf_shared::session::SessionError),
+    /// A zenoh declaration.
+    #[error("zenoh: declaring {what}: {detail}")]
+    Declare {
+        /// What was declared.
+        what: String,
+        /// zenoh's message.
+        detail: String,
+    },
+    /// The pose network did not load.
+    #[error(transparent)]
+    Pose(#[from] PoseError),
+    /// The calibration file.
+    #[error("calibration: {0}")]
+    Calibration(#[from] CalibError),
+    /// The worker thread.
+    #[error("worker thread: {0}")]
+    Worker(String),
+}
+
+fn declare_error(what: impl Into<String>, err: impl std::fmt::Display) -> ServiceError {
+    ServiceError::Declare {
+        what: what.into(),
+        detail: err.to_string(),
+    }
+}
+
+/// A live enrolment request.
+#[derive(Debug)]
+struct EnrolRequest {
+    robot: String,
+    person_index: Option<u32>,
+    reply: Option<tokio::sync::oneshot::Sender<EnrolReply>>,
+}
+
+/// What the subscriptions hand the worker.
+#[derive(Debug)]
+struct InboxState {
+    pairer: FramePairer,
+    newest: BTreeMap<String, (StereoFrame, Instant)>,
+    enrolments: VecDeque<EnrolRequest>,
+    /// Per-robot counters kept by the callbacks.
+    counters: BTreeMap<String, BTreeMap<&'static str, u64>>,
+    /// Payloads on keys that name no valid robot.
+    unattributed: u64,
+    max_robots: usize,
+}
+
+impl InboxState {
+    fn count(&mut self, robot: &str, counter: &'static str) {
+        if !self.counters.contains_key(robot) && self.counters.len() >= self.max_robots {
+            self.unattributed += 1;
+            return;
+        }
+        *self
+            .counters
+            .entry(robot.to_string())
+            .or_default()
+            .entry(counter)
+            .or_insert(0) += 1;
+    }
+}
+
+#[derive(Debug)]
+struct Inbox {
+    state: Mutex<InboxState>,
+    ready: Condvar,
+    stop: AtomicBool,
+}
+
+impl Inbox {
+    fn lock(&self) -> MutexGuard<'_, InboxState> {
+        // A panic elsewhere while holding the lock leaves plain data behind;
+        // keep serving rather than propagate it.
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn on_stereo(&self, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        let Some(robot) = keys::robot_of(key).map(str::to_string) else {
+            self.lock().unattributed += 1;
+            return;
+        };
+        let bytes = sample.payload().to_bytes();
+        let mut state = self.lock();
+        state.count(&robot, "payloads_received");
+        let frame = match wire::decode::<StereoFrame>(&bytes) {
+            Ok(frame) => frame,
+            Err(err) => {
+                tracing::debug!(robot, "corrupt stereo payload: {err}");
+                state.count(&robot, "payloads_corrupt");
+                return;
+            }
+        };
+        if frame.robot_id != robot {
+            state.count(&robot, "frames_wrong_robot_id");
+            return;
+        }
+        if !state.newest.contains_key(&robot) && state.newest.len() >= state.max_robots {
+            state.count(&robot, "frames_over_robot_limit");
+            return;
+        }
+        let Some(pair) = state.pairer.accept(frame) else {
+            return;
+        };
+        if state
+            .newest
+            .insert(robot.clone(), (pair, Instant::now()))
+            .is_some()
+        {
+            state.count(&robot, "frames_superseded");
+        }
+        drop(state);
+        self.ready.notify_one();
+    }
+
+    fn on_command(&self, sample: &Sample) {
+        let Some(robot) = keys::robot_of(sample.key_expr().as_str()).map(str::to_string) else {
+            return;
+        };
+        let bytes = sample.payload().to_bytes();
+        let mut state = self.lock();
+        match wire::decode::<Command>(&bytes) {
+            Ok(Command {
+                action: CommandAction::EnrollTarget { person_index },
+                robot_id,
+                ..
+            }) if robot_id == robot => {
+                state.count(&robot, "enrol_commands");
+                push_enrolment(
+                    &mut state,
+                    EnrolRequest {
+                        robot,
+                        person_index,
+                        reply: None,
+                    },
+                );
+                drop(state);
+                self.ready.notify_one();
+            }
+            Ok(_) => {}
+            Err(err) => {
+                tracing::debug!(robot, "corrupt command payload: {err}");
+                state.count(&robot, "commands_corrupt");
+            }
+        }
+    }
+}
+
+/// Enrolment requests waiting; more than this and the oldest is refused.
+const MAX_PENDING_ENROLMENTS: usize = 8;
+
+fn push_enrolment(state: &mut InboxState, request: EnrolRequest) {
+    if state.enrolments.len() >= MAX_PENDING_ENROLMENTS {
+        if let Some(old) = state.enrolments.pop_front() {
+            if let Some(reply) = old.reply {
+                let _ = reply.send(refused(&old.robot, "too many enrolment requests waiting"));
+            }
+        }
+    }
+    state.enrolments.push_back(request);
+}
+
+fn refused(robot: &str, why: &str) -> EnrolReply {
+    EnrolReply {
+        ok: false,
+        robot: robot.to_string(),
+        frame_sequence: None,
+        person_index: None,
+        bbox: None,
+        saved_to: None,
+        error: Some(why.to_string()),
+    }
+}
+
+enum Work {
+    Frame(String, Box<StereoFrame>, Instant),
+    Enrol(EnrolRequest),
+    Idle,
+}
+
+/// A robot's state and its zenoh handles.
+struct ServedRobot {
+    state: RobotState,
+    target: Publisher<'static>,
+    telemetry: Publisher<'static>,
+    _alive: LivelinessToken,
+    processed_since_tick: u64,
+}
+
+impl std::fmt::Debug for ServedRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ServedRobot")
+            .field("robot", &self.state.robot_id)
+            .finish()
+    }
+}
+
+struct Worker {
+    session: Session,
+    config: ServerConfig,
+    perception: Perception,
+    inbox: Arc<Inbox>,
+    robots: BTreeMap<String, ServedRobot>,
+}
+
+impl Worker {
+    fn serve_robot(&mut self, robot_id: &str) -> Result<(), ServiceError> {
+        if !self.robots.contains_key(robot_id) {
+            let keys = RobotKeys::new(robot_id).map_err(|e| declare_error("robot keys", e))?;
+            let node = &self.config.server.node_name;
+            let target = self
+                .session
+                .declare_publisher(keys.target())
+                .encoding(Encoding::from(MessageKind::TargetEstimate.encoding()))
+                .congestion_control(CongestionControl::Block)
+                .priority(Priority::InteractiveHigh)
+                .wait()
+                .map_err(|e| declare_error(keys.target(), e))?;
+            let telemetry_key = keys
+                .telemetry(node)
+                .map_err(|e| declare_error("telemetry key", e))?;
+            let telemetry = self
+                .session
+                .declare_publisher(telemetry_key.clone())
+                .encoding(Encoding::from(MessageKind::Telemetry.encoding()))
+                .wait()
+                .map_err(|e| declare_error(telemetry_key, e))?;
+            let alive_key = keys
+                .alive(node)
+                .map_err(|e| declare_error("alive key", e))?;
+            let alive = self
+                .session
+                .liveliness()
+                .declare_token(alive_key.clone())
+                .wait()
+                .map_err(|e| declare_error(alive_key, e))?;
+            let state = RobotState::new(
+                robot_id,
+                self.config.template_path(robot_id),
+                &self.config.track,
+            );
+            tracing::info!(
+                robot = robot_id,
+                template = state.template.is_some(),
+                "serving robot"
+            );
+            self.robots.insert(
+                robot_id.to_string(),
+                ServedRobot {
+                    state,
+                    target,
+                    telemetry,
+                    _alive: alive,
+                    processed_since_tick: 0,
+                },
+            );
+        }
+        Ok(())
+    }
+
+    fn next_work(&self, deadline: Instant) -> Work {
+        let mut state = self.inbox.lock();
+        loop {
+            if self.inbox.stop.load(Ordering::Relaxed) {
+                return Work::Idle;
+            }
+            if let Some(request) = state.enrolments.pop_front() {
+                return Work::Enrol(request);
+            }
+            let oldest = state
+                .newest
+                .iter()
+                .min_by_key(|(_, (_, received))| *received)
+                .map(|(robot, _)| robot.clone());
+            if let Some(robot) = oldest {
+                if let Some((frame, received)) = state.newest.remove(&robot) {
+                    return Work::Frame(robot, Box::new(frame), received);
+                }
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Work::Idle;
+            }
+            state = match self.inbox.ready.wait_timeout(state, deadline - now) {
+                Ok((guard, _)) => guard,
+                Err(poisoned) => poisoned.into_inner().0,
+            };
+        }
+    }
+
+    fn run(mut self) {
+        for robot in self.config.server.robots.clone() {
+            if let Err(err) = self.serve_robot(&robot) {
+                tracing::error!(robot, "{err}");
+            }
+        }
+        let period = Duration::from_secs_f64(self.config.server.telemetry_period_s);
+        let mut next_tick = Instant::now() + period;
+        while !self.inbox.stop.load(Ordering::Relaxed) {
+            match self.next_work(next_tick) {
+                Work::Frame(robot, frame, received) => self.process(&robot, &frame, received),
+                Work::Enrol(request) => self.enrol(request),
+                Work::Idle => {}
+            }
+            if Instant::now() >= next_tick {
+                self.publish_telemetry(period);
+                next_tick = Instant::now() + period;
+            }
+        }
+    }
+
+    fn process(&mut self, robot_id: &str, frame: &StereoFrame, received: Instant) {
+        if let Err(err) = self.serve_robot(robot_id) {
+            tracing::error!(robot = robot_id, "{err}");
+            return;
+        }
+        let Some(served) = self.robots.get_mut(robot_id) else {
+            return;
+        };
+        match self.perception.process(&mut served.state, frame, received) {
+            Ok(estimate) => {
+                served.state.count("frames_processed");
+                served.processed_since_tick += 1;
+                if let Err(err) = served.target.put(wire::encode(&estimate)).wait() {
+                    tracing::warn!(robot = robot_id, "publishing the estimate: {err}");
+                    served.state.count("estimates_unpublished");
+                }
+            }
+            Err(err) => {
+                tracing::debug!(robot = robot_id, "frame skipped: {err}");
+                served.state.count(err.counter());
+            }
+        }
+    }
+
+    fn enrol(&mut self, request: EnrolRequest) {
+        let reply = match self.serve_robot(&request.robot) {
+            Err(err) => refused(&request.robot, &err.to_string()),
+            Ok(()) => match self.robots.get_mut(&request.robot) {
+                Some(served) => self
+                    .perception
+                    .enrol(&mut served.state, request.person_index),
+                None => refused(&request.robot, "robot not served"),
+            },
+        };
+        if reply.ok {
+            tracing::info!(robot = request.robot, person = ?reply.person_index, "enrolled");
+        } else {
+            tracing::warn!(robot = request.robot, "enrolment failed: {:?}", reply.error);
+        }
+        if let Some(channel) = request.reply {
+            let _ = channel.send(reply);
+        }
+    }
+
+    fn publish_telemetry(&mut self, period: Duration) {
+        let inbox_counters = {
+            let state = self.inbox.lock();
+            let mut counters = state.counters.clone();
+            let stats = state.pairer.stats();
+            drop(state);
+            // The pairer's counters are global; report them with every robot.
+            for counters in counters.values_mut() {
+                counters.insert("pairer_dropped_messages", stats.dropped_messages());
+            }
+            counters
+        };
+        for robot in inbox_counters.keys() {
+            if let Err(err) = self.serve_robot(robot) {
+                tracing::error!(robot, "{err}");
+            }
+        }
+        let node = self.config.server.node_name.clone();
+        for (robot_id, served) in &mut self.robots {
+            let state = &served.state;
+            let mut counters: BTreeMap<String, u64> = state.counters.clone();
+            if let Some(inbox) = inbox_counters.get(robot_id) {
+                for (name, value) in inbox {
+                    counters.insert((*name).to_string(), *value);
+                }
+            }
+            let t = &state.last_timings;
+            let mut gauges: BTreeMap<String, f64> = [
+                ("jpeg_decode_ms", t.jpeg_decode_ms),
+                ("preprocess_ms", t.preprocess_ms),
+                ("inference_ms", t.inference_ms),
+                ("pose_decode_ms", t.pose_decode_ms),
+                ("identify_ms", t.identify_ms),
+                ("fusion_ms", t.fusion_ms),
+                ("tracking_ms", t.tracking_ms),
+                ("total_ms", t.total_ms),
+            ]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), f64::from(v)))
+            .collect();
+            gauges.insert("skew_last_ms".into(), state.skew.last_ms);
+            gauges.insert("skew_mean_abs_ms".into(), state.skew.mean_abs_ms());
+            gauges.insert("skew_max_abs_ms".into(), state.skew.max_abs_ms);
+            gauges.insert(
+                "processed_hz".into(),
+                served.processed_since_tick as f64 / period.as_secs_f64(),
+            );
+            gauges.insert(
+                "template_enrolled".into(),
+                f64::from(u8::from(state.template.is_some())),
+            );
+            if let Some(estimate) = &state.last_estimate {
+                gauges.insert("range_m".into(), estimate.range_m);
+                gauges.insert("bearing_rad".into(), estimate.bearing_rad);
+            }
+            served.processed_since_tick = 0;
+            let telemetry = Telemetry {
+                node: node.clone(),
+                robot_id: robot_id.clone(),
+                stamp_ns: sf_shared::unix_time_ns(),
+                counters,
+                gauges,
+            };
+            if let Err(err) = served.telemetry.put(wire::encode(&telemetry)).wait() {
+                tracing::debug!(robot = robot_id, "publishing telemetry: {err}");
+            }
+        }
+    }
+}
+
+/// Loads what the worker needs: the network, and the rig or calibration.
+fn perception(config: &ServerConfig) -> Result<Perception, ServiceError> {
+    let pose = PosePipeline::new(&config.pose)?;
+    let (rig, rectification) = match &config.server.calibration {
+        Some(path) => {
+            let rectification = StereoCalibration::load(path)?.rectification()?;
+            (rectification.rig, Some(rectification))
+        }
+        None => (config.rig.pinhole(), None),
+    };
+    Ok(Perception {
+        pose,
+        rig,
+        rectification,
+        fusion: config.fusion.clone(),
+        ident: config.ident.clone(),
+    })
+}
+
+/// Runs the server until `shutdown` completes. Must be called inside a
+/// multi-threaded tokio runtime (zenoh's requirement).
+pub async fn serve(
+    config: ServerConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), ServiceError> {
+    let session = sf_shared::session::open(&config.zenoh).await?;
+    let inbox = Arc::new(Inbox {
+        state: Mutex::new(InboxState {
+            pairer: FramePairer::new(PairerConfig {
+                max_robots: config.server.max_robots,
+                ..PairerConfig::default()
+            }),
+            newest: BTreeMap::new(),
+            enrolments: VecDeque::new(),
+            counters: BTreeMap::new(),
+            unattributed: 0,
+            max_robots: config.server.max_robots,
+        }),
+        ready: Condvar::new(),
+        stop: AtomicBool::new(false),
+    });
+
+    // The network loads on the worker thread (it owns it); wait for the
+    // verdict before subscribing, so a missing model fails the start.
+    let (ready_tx, ready_rx) = tokio::sync::oneshot::channel::<Result<(), ServiceError>>();
+    let worker_config = config.clone();
+    let worker_session = session.clone();
+    let worker_inbox = inbox.clone();
+    let worker = std::thread::Builder::new()
+        .name("perception".into())
+        .spawn(move || {
+            let perception = match perception(&worker_config) {
+                Ok(p) => p,
+                Err(err) => {
+                    let _ = ready_tx.send(Err(err));
+                    return;
+                }
+            };
+            let _ = ready_tx.send(Ok(()));
+            Worker {
+                session: worker_session,
+                config: worker_config,
+                perception,
+                inbox: worker_inbox,
+                robots: BTreeMap::new(),
+            }
+            .run();
+        })
+        .map_err(|e| ServiceError::Worker(e.to_string()))?;
+    match ready_rx.await {
+        Ok(Ok(())) => {}
+        Ok(Err(err)) => return Err(err),
+        Err(_) => return Err(ServiceError::Worker("exited while loading".into())),
+    }
+
+    let stereo_inbox = inbox.clone();
+    let _stereo = session
+        .declare_subscriber(keys::all_stereo())
+        .callback(move |sample| stereo_inbox.on_stereo(&sample))
+        .await
+        .map_err(|e| declare_error(keys::all_stereo(), e))?;
+    let cmd_inbox = inbox.clone();
+    let _commands = session
+        .declare_subscriber(all_cmd())
+        .callback(move |sample| cmd_inbox.on_command(&sample))
+        .await
+        .map_err(|e| declare_error(all_cmd(), e))?;
+    let queryable = session
+        .declare_queryable(all_enroll())
+        .await
+        .map_err(|e| declare_error(all_enroll(), e))?;
+    tracing::info!("serving {} and {}", keys::all_stereo(), all_enroll());
+
+    let query_inbox = inbox.clone();
+    let queries = async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let key = query.key_expr().clone();
+            let Some(robot) = keys::robot_of(key.as_str()).map(str::to_string) else {
+                let _ = query
+                    .reply_err("query one robot: follow/<robot>/enroll[?person=N]")
+                    .await;
+                continue;
+            };
+            let person_index = query
+                .parameters()
+                .get("person")
+                .and_then(|p| p.parse::<u32>().ok());
+            let (tx, rx) = tokio::sync::oneshot::channel();
+            {
+                let mut state = query_inbox.lock();
+                push_enrolment(
+                    &mut state,
+                    EnrolRequest {
+                        robot: robot.clone(),
+                        person_index,
+                        reply: Some(tx),
+                    },
+                );
+            }
+            query_inbox.ready.notify_one();
+            tokio::spawn(async move {
+                let reply = tokio::time::timeout(Duration::from_secs(30), rx)
+                    .await
+                    .ok()
+                    .and_then(Result::ok)
+                    .unwrap_or_else(|| refused(&robot, "the worker did not answer in 30 s"));
+                let json = serde_json::to_string(&reply).unwrap_or_else(|_| "{}".into());
+                let _ = query
+                    .reply(key, json)
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .await;
+            });
+        }
+    };
+    tokio::select! {
+        () = shutdown => {}
+        () = queries => {}
+    }
+    inbox.stop.store(true, Ordering::Relaxed);
+    inbox.ready.notify_all();
+    let joined = tokio::task::spawn_blocking(move || worker.join()).await;
+    let _ = session.close().await;
+    match joined {
+        Ok(Ok(())) => Ok(()),
+        _ => Err(ServiceError::Worker("panicked".into())),
+    }
+}

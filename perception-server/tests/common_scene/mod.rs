@@ -1,0 +1,118 @@
+//! Composited stereo scenes for the fusion, tracking and server tests: real
+//! people from the photos setup installs, pasted at exact pinhole geometry
+//! over a real background (see `perception_server::fusion::composite`).
+
+#![allow(dead_code)] // each test binary uses a different subset
+
+use std::path::{Path, PathBuf};
+
+use opencv::core::Mat;
+use opencv::prelude::*;
+use perception_server::fusion::composite::{
+    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
+};
+use perception_server::fusion::View;
+use perception_server::pose::Person;
+use perception_server::server::pipeline::decode_jpeg;
+use sf_shared::geometry::PinholeRig;
+
+/// Camera height of the composited rig, metres (a webcam bracket on a
+/// Pioneer 3-AT).
+pub const CAMERA_HEIGHT_M: f64 = 1.0;
+
+fn workspace_root() -> PathBuf {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    manifest.parent().unwrap_or(manifest).to_path_buf()
+}
+
+/// The model, runtime and images these tests need, or why they are missing.
+pub fn missing_inputs() -> Option<String> {
+    let root = workspace_root();
+    let needed = [
+        root.join("models/openpose-mobilenet-thin.onnx"),
+        root.join("models/onnxruntime.path"),
+        root.join("test-data/bus.jpg"),
+        PathBuf::from("/usr/share/doc/opencv-doc/examples/data/building.jpg"),
+    ];
+    let missing: Vec<String> = needed
+        .iter()
+        .filter(|p| !p.is_file())
+        .map(|p| p.display().to_string())
+        .collect();
+    (!missing.is_empty()).then(|| missing.join(", "))
+}
+
+/// Prints the loud skip line and returns true when inputs are missing.
+pub fn skip(test: &str) -> bool {
+    match missing_inputs() {
+        Some(missing) => {
+            eprintln!("SKIP {test}: missing {missing} (run `bash deploy/setup.sh`)");
+            true
+        }
+        None => false,
+    }
+}
+
+fn read(path: &Path) -> Mat {
+    let image = opencv::imgcodecs::imread(path, opencv::imgcodecs::IMREAD_COLOR).expect("imread");
+    assert!(image.cols() > 0, "{} did not decode", path.display());
+    image
+}
+
+/// Both people of bus.jpg: the beige coat (the target) and the black coat.
+pub fn crops() -> (PersonCrop, PersonCrop) {
+    let photo = read(&workspace_root().join("test-data/bus.jpg"));
+    let cut = |(_, rect, height_m, bottom_m): (&str, [i32; 4], f64, f64)| {
+        PersonCrop::cut(&photo, rect, height_m, bottom_m).expect("crop")
+    };
+    (cut(BUS_BEIGE_COAT), cut(BUS_BLACK_COAT))
+}
+
+/// The paper's rig over opencv-doc's building.jpg.
+pub fn scene() -> Scene {
+    let background = read(Path::new(
+        "/usr/share/doc/opencv-doc/examples/data/building.jpg",
+    ));
+    Scene::new(PinholeRig::paper(), CAMERA_HEIGHT_M, &background).expect("scene")
+}
+
+/// Renders a pair and passes it through JPEG as the robot would send it.
+pub fn render_jpeg(scene: &Scene, people: &[(&PersonCrop, Placement)]) -> (Vec<u8>, Vec<u8>) {
+    let (left, right) = scene.render(people).expect("render");
+    (
+        encode_jpeg(&left, 90).expect("jpeg"),
+        encode_jpeg(&right, 90).expect("jpeg"),
+    )
+}
+
+/// Decodes a rendered JPEG pair.
+pub fn decode_pair(jpegs: &(Vec<u8>, Vec<u8>)) -> (Mat, Mat) {
+    (
+        decode_jpeg(&jpegs.0, View::Left, 0).expect("left"),
+        decode_jpeg(&jpegs.1, View::Right, 0).expect("right"),
+    )
+}
+
+/// Column where a placement's centre line lands in a view, pixels.
+pub fn expected_column_px(rig: &PinholeRig, at: Placement, view: View) -> f64 {
+    let eye_m = match view {
+        View::Left => 0.0,
+        View::Right => rig.baseline_m,
+    };
+    rig.cx_px + rig.focal_px * (at.x_m - eye_m) / at.z_m
+}
+
+/// The detected person whose keypoint box centre is nearest `column_px`,
+/// among those with at least `min_keypoints`.
+pub fn person_near(people: &[Person], column_px: f64, min_keypoints: usize) -> Option<&Person> {
+    people
+        .iter()
+        .filter(|p| p.keypoint_count() >= min_keypoints)
+        .filter_map(|p| {
+            let [x, _, w, _] = p.bbox()?;
+            Some((p, (f64::from(x + w / 2.0) - column_px).abs()))
+        })
+        .filter(|(_, distance)| *distance < 80.0)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(p, _)| p)
+}

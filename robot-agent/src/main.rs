@@ -43,6 +43,8 @@ enum Command {
     Drive(robot_agent::commands::drive::Args),
     /// The agent: capture, stream, follow.
     Run(robot_agent::commands::run::Args),
+    /// The simulated world: check and render scenarios, record a run, build its report.
+    Scene(robot_agent::commands::scene::Args),
 }
 
 fn main() -> ExitCode {
@@ -114,5 +116,6 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::PioneerSim(args) => robot_agent::commands::pioneer_sim::run(args).await,
         Command::Drive(args) => robot_agent::commands::drive::run(args).await,
         Command::Run(args) => robot_agent::commands::run::run(args).await,
+        Command::Scene(args) => robot_agent::commands::scene::run(args).await,
     }
 }

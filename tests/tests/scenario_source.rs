@@ -8,6 +8,7 @@ use std::time::Duration;
 use e2e_tests::workspace_root;
 use opencv::prelude::*;
 use robot_agent::capture::StereoSource;
+use robot_agent::report::build::{read_json_lines, TruthLine};
 use robot_agent::scene::{
     default_asset_dirs, FixedPose, LockStepGate, Pacing, RobotPose, Scenario, SimStereoSource,
     World,
@@ -26,11 +27,14 @@ fn world(name: &str) -> Arc<World> {
 fn lock_step_advances_one_period_per_answered_frame() {
     let world = world("straight-stop-restart");
     let gate = LockStepGate::new(Duration::from_secs(30));
+    let truth_file = std::env::temp_dir().join(format!("sf-truth-{}.jsonl", std::process::id()));
     let mut camera = SimStereoSource::new(
         Arc::clone(&world),
         Box::new(FixedPose(RobotPose::default())),
         Pacing::LockStep(gate.clone()),
-    );
+    )
+    .with_truth_file(&truth_file)
+    .expect("truth file");
     let log = camera.truth_log();
     let mut stamps = Vec::new();
     for _ in 0..3 {
@@ -55,6 +59,14 @@ fn lock_step_advances_one_period_per_answered_frame() {
     assert_eq!(log.sequence_of(stamps[1]), Some(1));
     assert_eq!(log.lockstep_timeouts(), 0);
     assert!(camera.describe().contains("lock-step"));
+    // The same truth went to the file, one JSON line per frame.
+    let lines: Vec<TruthLine> = read_json_lines(&truth_file).unwrap_or_else(|err| panic!("{err}"));
+    let _ = std::fs::remove_file(&truth_file);
+    assert_eq!(lines.len(), 3);
+    for (line, (ns, record)) in lines.iter().zip(&records) {
+        assert_eq!(line.capture_ns, *ns);
+        assert_eq!(&line.frame, record);
+    }
 }
 
 #[test]

@@ -4,3 +4,4 @@
 pub mod drive;
 pub mod pioneer_sim;
 pub mod run;
+pub mod scene;

@@ -8,6 +8,7 @@
 //! commanded speed) and `trajectory.png` (a top view). All of it is pure
 //! except the final image encoding.
 
+pub mod build;
 pub mod plot;
 
 use serde::{Deserialize, Serialize};

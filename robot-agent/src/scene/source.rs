@@ -14,6 +14,9 @@
 //! capture time (what the server echoes in `TargetEstimate::capture_ns`),
 //! for the run report.
 
+use std::fs::File;
+use std::io::{BufWriter, Write as _};
+use std::path::Path;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
@@ -22,6 +25,7 @@ use sf_shared::unix_time_ns;
 use super::geometry::RobotPose;
 use super::world::World;
 use crate::capture::{CaptureError, CapturedPair, StereoSource};
+use crate::report::build::TruthLine;
 use crate::report::{FrameRecord, PersonFrame};
 use crate::sim::SimHandle;
 
@@ -164,6 +168,7 @@ pub struct SimStereoSource {
     next_frame: u64,
     start: Option<Instant>,
     last_capture_ns: Option<u64>,
+    truth_file: Option<BufWriter<File>>,
 }
 
 impl std::fmt::Debug for SimStereoSource {
@@ -187,7 +192,15 @@ impl SimStereoSource {
             next_frame: 0,
             start: None,
             last_capture_ns: None,
+            truth_file: None,
         }
+    }
+
+    /// Also appends every frame's truth to `path` as JSON lines
+    /// ([`TruthLine`]), flushed per frame so a killed run keeps its truth.
+    pub fn with_truth_file(mut self, path: &Path) -> std::io::Result<Self> {
+        self.truth_file = Some(BufWriter::new(File::create(path)?));
+        Ok(self)
     }
 
     /// The truth log this source fills.
@@ -245,10 +258,23 @@ impl StereoSource for SimStereoSource {
         let left_capture_ns = unix_time_ns();
         let skew_ns = (self.world.scenario().camera.right_skew_s * 1e9) as i64;
         let right_capture_ns = left_capture_ns.saturating_add_signed(skew_ns);
-        self.truth.push(
-            left_capture_ns,
-            frame_record(&self.world, frame, t_s, robot, &pair.truth),
-        );
+        let record = frame_record(&self.world, frame, t_s, robot, &pair.truth);
+        if let Some(file) = &mut self.truth_file {
+            let line = TruthLine {
+                capture_ns: left_capture_ns,
+                frame: record.clone(),
+            };
+            let written = serde_json::to_string(&line)
+                .map_err(std::io::Error::other)
+                .and_then(|text| writeln!(file, "{text}"))
+                .and_then(|()| file.flush());
+            if let Err(err) = written {
+                // The run goes on; only its report will lack frames.
+                tracing::warn!("cannot write the truth log: {err}");
+                self.truth_file = None;
+            }
+        }
+        self.truth.push(left_capture_ns, record);
         self.next_frame = frame + 1;
         self.last_capture_ns = Some(left_capture_ns);
         Ok(CapturedPair {

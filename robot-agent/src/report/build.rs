@@ -1,0 +1,377 @@
+//! Assembling a [`RunLog`] from what a simulated run leaves on disk, and
+//! writing the report folder.
+//!
+//! A run leaves two JSON-lines files: the scene's truth (one [`TruthLine`]
+//! per rendered frame, keyed by its capture time) and the recorder's events
+//! (one [`EventLine`] per estimate or robot status seen on zenoh, with the
+//! time it arrived). Estimates are matched to frames by the capture time
+//! they echo; scenario time for a status is that of the newest frame
+//! captured before it, plus the time since.
+
+use std::io::BufRead as _;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sf_shared::wire::{RangeMethod, RobotStatus, TargetEstimate, TrackState};
+
+use super::plot::{draw_range, draw_trajectory, write_png, PlotError};
+use super::{CommandRecord, EstimateRecord, FrameRecord, PersonInfo, Report, RunLog};
+use crate::scene::scenario::{PersonRole, Scenario};
+
+/// One line of the truth file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthLine {
+    /// Capture time of the left image, ns since the Unix epoch.
+    pub capture_ns: u64,
+    /// The truth of that frame.
+    pub frame: FrameRecord,
+}
+
+/// What the recorder saw.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Event {
+    /// A target estimate for this robot.
+    Estimate(TargetEstimate),
+    /// A robot status.
+    Status(RobotStatus),
+}
+
+/// One line of the events file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventLine {
+    /// When it arrived at the recorder, ns since the Unix epoch.
+    pub recv_ns: u64,
+    /// What it was.
+    pub event: Event,
+}
+
+/// A report-building failure.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A line did not parse.
+    #[error("{path}:{line}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// The parser's message.
+        message: String,
+    },
+    /// Drawing failed.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> ReportError + '_ {
+    move |source| ReportError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Reads a JSON-lines file; blank lines are skipped, and a last line cut
+/// short (the writer was killed mid-line) is dropped, not an error.
+pub fn read_json_lines<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>, ReportError> {
+    let file = std::fs::File::open(path).map_err(io_err(path))?;
+    let lines: Vec<String> = std::io::BufReader::new(file)
+        .lines()
+        .collect::<Result<_, _>>()
+        .map_err(io_err(path))?;
+    let last = lines.iter().rposition(|l| !l.trim().is_empty());
+    let mut out = Vec::with_capacity(lines.len());
+    for (index, line) in lines.iter().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str(line) {
+            Ok(value) => out.push(value),
+            Err(_) if Some(index) == last && !line.trim_end().ends_with('}') => {}
+            Err(err) => {
+                return Err(ReportError::Parse {
+                    path: path.to_path_buf(),
+                    line: index + 1,
+                    message: err.to_string(),
+                })
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn role_name(role: PersonRole) -> &'static str {
+    match role {
+        PersonRole::Target => "target",
+        PersonRole::Bystander => "bystander",
+        PersonRole::Crossing => "crossing",
+        PersonRole::Lookalike => "lookalike",
+    }
+}
+
+/// Puts a run's truth and events together.
+pub fn assemble(
+    scenario: &Scenario,
+    goal_m: f64,
+    truth: &[TruthLine],
+    events: &[EventLine],
+    components: Vec<String>,
+) -> RunLog {
+    let mut truth: Vec<&TruthLine> = truth.iter().collect();
+    truth.sort_by_key(|t| t.capture_ns);
+    // Scenario time at a wall-clock instant: the newest frame before it.
+    let t_at = |ns: u64| -> Option<f64> {
+        let i = truth.partition_point(|t| t.capture_ns <= ns);
+        let frame = truth.get(i.checked_sub(1)?)?;
+        Some(frame.frame.t_s + (ns - frame.capture_ns) as f64 / 1e9)
+    };
+    let mut estimates = Vec::new();
+    let mut commands = Vec::new();
+    for line in events {
+        match &line.event {
+            Event::Estimate(e) => {
+                let Ok(i) = truth.binary_search_by_key(&e.capture_ns, |t| t.capture_ns) else {
+                    continue; // not a frame of this run
+                };
+                estimates.push(EstimateRecord {
+                    sequence: truth[i].frame.sequence,
+                    measured: e.state == TrackState::Tracking
+                        && e.range_method != RangeMethod::Predicted
+                        && e.range_m.is_finite()
+                        && e.range_m > 0.0,
+                    range_m: e.range_m,
+                    bearing_rad: e.bearing_rad,
+                    ambiguous: e.ambiguous,
+                    latency_ms: Some(line.recv_ns.saturating_sub(e.capture_ns) as f64 / 1e6),
+                });
+            }
+            Event::Status(s) => {
+                if let Some(t_s) = t_at(s.stamp_ns) {
+                    commands.push(CommandRecord {
+                        t_s,
+                        speed_mps: s.commanded.linear_m_per_s,
+                        turn_rad_per_s: s.commanded.angular_rad_per_s,
+                    });
+                }
+            }
+        }
+    }
+    commands.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    RunLog {
+        scenario: scenario.name.clone(),
+        goal_m,
+        frame_period_s: scenario.frame_period_s(),
+        people: scenario
+            .people
+            .iter()
+            .map(|p| PersonInfo {
+                name: p.name.clone(),
+                role: role_name(p.role).into(),
+            })
+            .collect(),
+        frames: truth.iter().map(|t| t.frame.clone()).collect(),
+        estimates,
+        commands,
+        components,
+    }
+}
+
+/// Writes `report.json`, `range.png`, `trajectory.png` and `summary.txt`
+/// into `dir`; returns the report.
+pub fn write_outputs(dir: &Path, log: &RunLog) -> Result<Report, ReportError> {
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let report = Report::from_log(log);
+    let json_path = dir.join("report.json");
+    let text = serde_json::to_string_pretty(&report).map_err(|err| ReportError::Io {
+        path: json_path.clone(),
+        source: std::io::Error::other(err),
+    })?;
+    std::fs::write(&json_path, text + "\n").map_err(io_err(&json_path))?;
+    write_png(&dir.join("range.png"), &draw_range(log)?)?;
+    write_png(&dir.join("trajectory.png"), &draw_trajectory(log)?)?;
+    let summary_path = dir.join("summary.txt");
+    std::fs::write(&summary_path, report.summary() + "\n").map_err(io_err(&summary_path))?;
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::tests::synthetic_log;
+    use sf_shared::wire::{ControllerState, Pose2D, StageTimings, Twist2D};
+
+    const SCENARIO: &str = r#"
+name = "synthetic"
+duration_s = 15.0
+[[person]]
+name = "target"
+role = "target"
+appearance = "bus-beige-coat"
+waypoints = [{ t_s = 0.0, x_m = 2.0, y_m = 0.0 }, { t_s = 10.0, x_m = 7.0, y_m = 0.0 }]
+[[person]]
+name = "other"
+role = "lookalike"
+appearance = "bus-beige-coat"
+waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
+"#;
+
+    fn estimate(capture_ns: u64, range_m: f64, state: TrackState) -> TargetEstimate {
+        TargetEstimate {
+            robot_id: "r".into(),
+            frame_sequence: 0,
+            capture_ns,
+            state,
+            range_m,
+            bearing_rad: 0.0,
+            sigma_range_m: 0.1,
+            sigma_bearing_rad: 0.01,
+            similarity: 0.9,
+            ambiguous: false,
+            range_method: RangeMethod::Centre,
+            timings: StageTimings::default(),
+        }
+    }
+
+    fn status(stamp_ns: u64, speed: f64) -> RobotStatus {
+        RobotStatus {
+            robot_id: "r".into(),
+            stamp_ns,
+            pose: Pose2D::default(),
+            velocity: Twist2D::default(),
+            commanded: Twist2D {
+                linear_m_per_s: speed,
+                angular_rad_per_s: 0.0,
+            },
+            battery_v: 13.0,
+            stall_left: false,
+            stall_right: false,
+            bumpers: 0,
+            motors_enabled: true,
+            hardware_estop: false,
+            link_up: true,
+            controller: ControllerState::Idle,
+        }
+    }
+
+    #[test]
+    fn estimates_are_matched_to_frames_by_capture_time() {
+        let scenario = Scenario::from_toml(SCENARIO, "test").expect("scenario");
+        let base = synthetic_log();
+        let t0 = 1_700_000_000_000_000_000u64;
+        // Lock-step: frames 0.1 s apart in scenario time, 0.5 s on the wall.
+        let truth: Vec<TruthLine> = base.frames[..20]
+            .iter()
+            .enumerate()
+            .map(|(i, f)| TruthLine {
+                capture_ns: t0 + i as u64 * 500_000_000,
+                frame: f.clone(),
+            })
+            .collect();
+        let true_range = truth[3].frame.people[0].range_m;
+        let events = vec![
+            EventLine {
+                recv_ns: truth[3].capture_ns + 300_000_000,
+                event: Event::Estimate(estimate(
+                    truth[3].capture_ns,
+                    true_range + 0.2,
+                    TrackState::Tracking,
+                )),
+            },
+            EventLine {
+                recv_ns: truth[4].capture_ns + 100_000_000,
+                event: Event::Estimate(estimate(truth[4].capture_ns, 9.0, TrackState::Coasting)),
+            },
+            // From another run: no such frame.
+            EventLine {
+                recv_ns: t0,
+                event: Event::Estimate(estimate(t0 + 1, 2.0, TrackState::Tracking)),
+            },
+            EventLine {
+                recv_ns: truth[5].capture_ns + 250_000_000,
+                event: Event::Status(status(truth[5].capture_ns + 250_000_000, 0.4)),
+            },
+        ];
+        let log = assemble(&scenario, 2.0, &truth, &events, vec!["test".into()]);
+        assert_eq!(log.frames.len(), 20);
+        assert_eq!(log.estimates.len(), 2);
+        assert_eq!(log.estimates[0].sequence, 3);
+        assert!(log.estimates[0].measured);
+        assert!(!log.estimates[1].measured);
+        assert_eq!(log.estimates[0].latency_ms, Some(300.0));
+        assert_eq!(log.people[1].role, "lookalike");
+        assert_eq!(log.commands.len(), 1);
+        // Frame 5 is at 0.5 s scenario time; the status came 0.25 s later.
+        assert!(
+            (log.commands[0].t_s - 0.75).abs() < 1e-9,
+            "{:?}",
+            log.commands
+        );
+        let report = Report::from_log(&log);
+        assert!((report.range_error_rmse_m.expect("one") - 0.2).abs() < 1e-9);
+        assert!((report.detected_fraction - 1.0 / 20.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn json_lines_round_trip_and_a_cut_last_line_is_dropped() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("truth.jsonl");
+        let frames = synthetic_log().frames;
+        let mut text = String::new();
+        for (i, f) in frames[..3].iter().enumerate() {
+            let line = TruthLine {
+                capture_ns: i as u64,
+                frame: f.clone(),
+            };
+            text += &serde_json::to_string(&line).expect("json");
+            text += "\n";
+        }
+        text += "{\"capture_ns\": 3, \"frame\": {\"seq";
+        std::fs::write(&path, &text).expect("write");
+        let back: Vec<TruthLine> = read_json_lines(&path).expect("read");
+        assert_eq!(back.len(), 3);
+        assert_eq!(back[2].frame, frames[2]);
+        // A broken line in the middle is an error naming the line.
+        std::fs::write(&path, "{\"x\": 1}\n{}\n").expect("write");
+        let err = read_json_lines::<TruthLine>(&path).expect_err("bad lines");
+        assert!(err.to_string().contains(":1:"), "{err}");
+    }
+
+    #[test]
+    fn the_report_folder_has_all_four_files() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let report = write_outputs(dir.path(), &synthetic_log()).expect("write");
+        for name in ["report.json", "range.png", "trajectory.png", "summary.txt"] {
+            assert!(dir.path().join(name).is_file(), "{name} missing");
+        }
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("report.json")).expect("read"),
+        )
+        .expect("json");
+        for key in [
+            "duration_s",
+            "frames",
+            "estimates",
+            "detected_fraction",
+            "follow_distance_mean_m",
+            "follow_distance_rmse_m",
+            "range_error_rmse_m",
+            "min_distance_m",
+            "id_switches",
+            "wrong_target_s",
+            "max_speed_mps",
+            "latency_ms",
+        ] {
+            assert!(json.get(key).is_some(), "report.json lacks {key}");
+        }
+        assert_eq!(json["frames"], 150);
+        assert_eq!(json["latency_ms"]["p50"], report.latency_ms.p50);
+    }
+}

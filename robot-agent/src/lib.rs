@@ -5,6 +5,7 @@
 //! Pioneer motion. Pure logic (packets, control) lives in modules without I/O;
 //! the serial port, cameras and zenoh sit at the edges.
 
+pub mod agent;
 pub mod arcos;
 pub mod capture;
 pub mod commands;

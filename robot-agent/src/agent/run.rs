@@ -1,0 +1,425 @@
+//! The agent's control loop.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::future::Future;
+use std::time::{Duration, Instant};
+
+use sf_shared::publish::{declare_alive, PublishError, StreamPublisher};
+use sf_shared::unix_time_ns;
+use sf_shared::wire::{
+    self, Command, CommandAction, ControllerState, RobotStatus, TargetEstimate, Telemetry, Twist2D,
+};
+use zenoh::handlers::RingChannel;
+use zenoh::sample::{Sample, SampleKind};
+
+use super::base::MobileBase;
+use super::config::{AgentConfig, NODE_NAME};
+use crate::capture::stream::{Streamer, ZenohFrameSink};
+use crate::capture::{CaptureStats, StereoSource};
+use crate::control::controller::{CommandOutcome, ControlOutput, ControllerStats};
+use crate::control::FollowController;
+
+/// Why the agent could not start (it never fails once running).
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// The configuration is unusable.
+    #[error(transparent)]
+    Config(#[from] sf_shared::config::ConfigError),
+    /// A key, publisher or token could not be declared.
+    #[error(transparent)]
+    Publish(#[from] PublishError),
+    /// A subscriber could not be declared.
+    #[error("subscribing to {key}: {detail}")]
+    Subscribe {
+        /// The key expression.
+        key: String,
+        /// zenoh's message.
+        detail: String,
+    },
+    /// The capture thread could not start.
+    #[error("starting capture: {0}")]
+    Capture(String),
+}
+
+/// What the agent did, returned when it stops.
+#[derive(Debug, Clone, Default)]
+pub struct AgentSummary {
+    /// Controller counters.
+    pub controller: ControllerStats,
+    /// Capture counters (when a camera source ran).
+    pub capture: Option<CaptureStats>,
+    /// Counters of the loop itself.
+    pub counters: BTreeMap<String, u64>,
+    /// The controller state at the end.
+    pub final_state: Option<ControllerState>,
+}
+
+fn subscribe_error(key: &str) -> impl Fn(zenoh::Error) -> AgentError + '_ {
+    move |e| AgentError::Subscribe {
+        key: key.to_string(),
+        detail: e.to_string(),
+    }
+}
+
+/// Counts by name, for telemetry.
+#[derive(Debug, Default)]
+struct Counters(BTreeMap<String, u64>);
+
+impl Counters {
+    fn bump(&mut self, name: &str) {
+        *self.0.entry(name.to_string()).or_insert(0) += 1;
+    }
+}
+
+/// Process CPU time (user + system), ns; the agent reports its own load.
+fn process_cpu_ns() -> Option<u64> {
+    use nix::sys::resource::{getrusage, UsageWho};
+    let usage = getrusage(UsageWho::RUSAGE_SELF).ok()?;
+    let ns = |tv: nix::sys::time::TimeVal| {
+        u64::try_from(tv.tv_sec()).unwrap_or(0) * 1_000_000_000
+            + u64::try_from(tv.tv_usec()).unwrap_or(0) * 1_000
+    };
+    Some(ns(usage.user_time()) + ns(usage.system_time()))
+}
+
+struct Loop<'a> {
+    cfg: &'a AgentConfig,
+    robot_id: String,
+    controller: FollowController,
+    base: Box<dyn MobileBase>,
+    counters: Counters,
+    servers_alive: BTreeSet<String>,
+    base_link_up: Option<bool>,
+    last_sample: u64,
+    last_output: Option<ControlOutput>,
+}
+
+impl Loop<'_> {
+    fn on_command_sample(&mut self, sample: &Sample) {
+        let now = unix_time_ns();
+        let command: Command = match wire::decode(&sample.payload().to_bytes()) {
+            Ok(c) => c,
+            Err(err) => {
+                self.counters.bump("commands_undecodable");
+                tracing::warn!("ignoring a payload on {}: {err}", sample.key_expr());
+                return;
+            }
+        };
+        if command.robot_id != self.robot_id {
+            self.counters.bump("commands_foreign");
+            tracing::warn!(
+                "ignoring a command for robot {:?} (this is {:?})",
+                command.robot_id,
+                self.robot_id
+            );
+            return;
+        }
+        let outcome = self.controller.on_command(&command.action, now);
+        match &outcome {
+            CommandOutcome::Applied => {
+                self.counters.bump("commands_applied");
+                tracing::info!("{:?} from {:?}: applied", command.action, command.operator);
+            }
+            CommandOutcome::Refused(why) => {
+                self.counters.bump("commands_refused");
+                tracing::warn!(
+                    "{:?} from {:?}: refused: {why}",
+                    command.action,
+                    command.operator
+                );
+            }
+            CommandOutcome::NotForController => {}
+        }
+        match (&command.action, outcome) {
+            (CommandAction::EStop, _) => {
+                // At once, not at the next tick.
+                self.base.set_velocity(Twist2D::default());
+                if self.cfg.agent.manage_motors {
+                    self.base.enable_motors(false);
+                }
+            }
+            (CommandAction::StopFollowing, _) => self.base.set_velocity(Twist2D::default()),
+            (CommandAction::StartFollowing, CommandOutcome::Applied)
+                if self.cfg.agent.manage_motors =>
+            {
+                self.base.enable_motors(true);
+            }
+            _ => {}
+        }
+    }
+
+    fn on_liveliness_sample(&mut self, sample: &Sample) {
+        let key = sample.key_expr().to_string();
+        let was_alive = !self.servers_alive.is_empty();
+        match sample.kind() {
+            SampleKind::Put => {
+                self.servers_alive.insert(key.clone());
+            }
+            SampleKind::Delete => {
+                self.servers_alive.remove(&key);
+            }
+        }
+        let alive = !self.servers_alive.is_empty();
+        self.controller.on_server_liveliness(alive);
+        if was_alive && !alive {
+            self.counters.bump("server_losses");
+            tracing::warn!("perception server gone ({key}): stopping");
+            // At once: the controller would also say so at the next tick.
+            self.base.set_velocity(Twist2D::default());
+        } else if !was_alive && alive {
+            tracing::info!("perception server up ({key})");
+        }
+    }
+
+    fn on_target_sample(&mut self, sample: &Sample, now: u64) {
+        self.counters.bump("estimates_received");
+        let estimate: TargetEstimate = match wire::decode(&sample.payload().to_bytes()) {
+            Ok(e) => e,
+            Err(err) => {
+                self.counters.bump("estimates_undecodable");
+                tracing::warn!("ignoring a payload on {}: {err}", sample.key_expr());
+                return;
+            }
+        };
+        if estimate.robot_id != self.robot_id {
+            self.counters.bump("estimates_foreign");
+            return;
+        }
+        if let Err(err) = self.controller.on_estimate(estimate, now) {
+            tracing::debug!("estimate refused: {err}");
+        }
+    }
+
+    fn service_base(&mut self) {
+        let report = self.base.report();
+        match (self.base_link_up, report.link_up) {
+            (Some(true), false) => {
+                self.counters.bump("link_losses");
+                tracing::warn!(
+                    "serial link to the robot lost ({}); the driver keeps reconnecting, motion held",
+                    report.last_error.as_deref().unwrap_or("no detail")
+                );
+                self.controller.on_link_lost();
+            }
+            (None, false) => self.controller.on_link_lost(),
+            (Some(false) | None, true) => tracing::info!("serial link to the robot up"),
+            _ => {}
+        }
+        self.base_link_up = Some(report.link_up);
+        if report.link_up && report.sample_count != self.last_sample {
+            self.last_sample = report.sample_count;
+            if let Some(feedback) = report.feedback {
+                self.controller.on_feedback(&feedback);
+            }
+        }
+    }
+
+    fn tick(&mut self, now: u64) -> ControlOutput {
+        self.service_base();
+        let out = self.controller.step(now);
+        if self.last_output.map(|o| (o.state, o.reason)) != Some((out.state, out.reason)) {
+            tracing::info!("controller: {:?} {:?}", out.state, out.reason);
+        }
+        self.base.set_velocity(out.command);
+        self.last_output = Some(out);
+        out
+    }
+}
+
+/// Runs the agent until `shutdown` resolves: capture (when `source` is
+/// given), follow control on `base`, status and telemetry, all over
+/// `session`. The robot is stopped and the motors turned off on exit.
+pub async fn run_agent(
+    cfg: AgentConfig,
+    session: zenoh::Session,
+    base: Box<dyn MobileBase>,
+    source: Option<Box<dyn StereoSource>>,
+    shutdown: impl Future<Output = ()>,
+) -> Result<AgentSummary, AgentError> {
+    let keys = cfg.keys()?;
+    let server_key = cfg.server_liveliness_key()?;
+    let _token = declare_alive(&session, &keys, NODE_NAME).await?;
+
+    let streamer = match source {
+        Some(source) => {
+            let sink = ZenohFrameSink::declare(&session, &keys)
+                .map_err(|e| AgentError::Capture(e.to_string()))?;
+            let streamer =
+                Streamer::spawn(&cfg.robot_id, cfg.camera.clone(), source, Box::new(sink))
+                    .map_err(|e| AgentError::Capture(e.to_string()))?;
+            tracing::info!("capturing from {}", streamer.description());
+            Some(streamer)
+        }
+        None => None,
+    };
+
+    let target_key = keys.target();
+    let targets = session
+        .declare_subscriber(target_key.clone())
+        .with(RingChannel::new(16))
+        .await
+        .map_err(subscribe_error(&target_key))?;
+    let cmd_key = keys.cmd();
+    let commands = session
+        .declare_subscriber(cmd_key.clone())
+        .await
+        .map_err(subscribe_error(&cmd_key))?;
+    let servers = session
+        .liveliness()
+        .declare_subscriber(server_key.clone())
+        .history(true)
+        .await
+        .map_err(subscribe_error(&server_key))?;
+    let mut status_pub = StreamPublisher::<RobotStatus>::declare(&session, &keys.status()).await?;
+    let mut telemetry_pub = StreamPublisher::<Telemetry>::declare(
+        &session,
+        &keys.telemetry(NODE_NAME).map_err(PublishError::from)?,
+    )
+    .await?;
+
+    let mut state = Loop {
+        cfg: &cfg,
+        robot_id: cfg.robot_id.clone(),
+        controller: FollowController::new(cfg.follow.clone()),
+        base,
+        counters: Counters::default(),
+        servers_alive: BTreeSet::new(),
+        base_link_up: None,
+        last_sample: u64::MAX,
+        last_output: None,
+    };
+
+    let control_period = Duration::from_secs_f64(1.0 / cfg.agent.control_rate_hz);
+    let status_period = Duration::from_secs_f64(1.0 / cfg.agent.status_rate_hz);
+    let telemetry_period = Duration::from_secs_f64(cfg.agent.telemetry_period_s);
+    let mut control = tokio::time::interval(control_period);
+    control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut next_status = Instant::now();
+    let mut next_telemetry = Instant::now() + telemetry_period;
+    let mut cpu_mark = (Instant::now(), process_cpu_ns());
+    tracing::info!(
+        "robot-agent {} up: watching {server_key} for the perception server",
+        cfg.robot_id
+    );
+
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            biased;
+            () = &mut shutdown => break,
+            sample = commands.recv_async() => match sample {
+                Ok(sample) => state.on_command_sample(&sample),
+                Err(_) => break, // session closed
+            },
+            sample = servers.recv_async() => {
+                if let Ok(sample) = sample {
+                    state.on_liveliness_sample(&sample);
+                }
+            },
+            _ = control.tick() => {
+                let now = unix_time_ns();
+                while let Ok(Some(sample)) = targets.try_recv() {
+                    state.on_target_sample(&sample, now);
+                }
+                let out = state.tick(now);
+                let wall = Instant::now();
+                if wall >= next_status {
+                    next_status = wall + status_period;
+                    let status = state.base.robot_status(&state.robot_id, out.state);
+                    if let Err(err) = status_pub.put(&status).await {
+                        state.counters.bump("status_put_errors");
+                        tracing::debug!("{err}");
+                    }
+                }
+                if wall >= next_telemetry {
+                    next_telemetry = wall + telemetry_period;
+                    let cpu_now = (wall, process_cpu_ns());
+                    let cpu_percent = match (cpu_mark.1, cpu_now.1) {
+                        (Some(a), Some(b)) => {
+                            let elapsed = cpu_now.0.duration_since(cpu_mark.0).as_nanos() as f64;
+                            (elapsed > 0.0).then(|| 100.0 * b.saturating_sub(a) as f64 / elapsed)
+                        }
+                        _ => None,
+                    };
+                    cpu_mark = cpu_now;
+                    let telemetry = telemetry_message(
+                        &state,
+                        &out,
+                        streamer.as_ref().map(|s| s.stats()),
+                        cpu_percent,
+                    );
+                    if let Err(err) = telemetry_pub.put(&telemetry).await {
+                        tracing::debug!("{err}");
+                    }
+                }
+            }
+        }
+    }
+
+    // Stop the robot before anything else goes away.
+    state.base.set_velocity(Twist2D::default());
+    if cfg.agent.manage_motors {
+        state.base.enable_motors(false);
+    }
+    let capture = streamer.map(|s| {
+        let stats = s.stats();
+        s.stop();
+        stats
+    });
+    Ok(AgentSummary {
+        controller: state.controller.stats(),
+        capture,
+        counters: state.counters.0,
+        final_state: state.last_output.map(|o| o.state),
+    })
+}
+
+fn telemetry_message(
+    state: &Loop<'_>,
+    out: &ControlOutput,
+    capture: Option<CaptureStats>,
+    cpu_percent: Option<f64>,
+) -> Telemetry {
+    let mut counters = state.counters.0.clone();
+    let c = state.controller.stats();
+    counters.insert("estimates_accepted".into(), c.estimates_accepted);
+    counters.insert("estimates_rejected".into(), c.estimates_rejected);
+    counters.insert("safety_stops".into(), c.safety_stops);
+    counters.insert("control_steps".into(), c.steps);
+    let mut gauges = BTreeMap::new();
+    gauges.insert("command_linear_m_per_s".into(), out.command.linear_m_per_s);
+    gauges.insert(
+        "command_angular_rad_per_s".into(),
+        out.command.angular_rad_per_s,
+    );
+    gauges.insert("speed_cap_m_per_s".into(), out.speed_cap_m_per_s);
+    if let Some(t) = out.target {
+        gauges.insert("target_range_m".into(), t.range_m);
+        gauges.insert("target_bearing_rad".into(), t.bearing_rad);
+        gauges.insert("estimate_latency_ms".into(), t.latency_s * 1e3);
+    }
+    if let Some(cpu) = cpu_percent {
+        gauges.insert("cpu_percent".into(), cpu);
+    }
+    if let Some(s) = capture {
+        counters.insert("capture_pairs".into(), s.pairs);
+        counters.insert("capture_published".into(), s.published);
+        counters.insert("capture_dropped".into(), s.dropped);
+        counters.insert(
+            "capture_skipped_no_subscriber".into(),
+            s.skipped_no_subscriber,
+        );
+        counters.insert("capture_grab_errors".into(), s.grab_errors);
+        gauges.insert("capture_skew_max_ms".into(), s.max_abs_skew_ns as f64 / 1e6);
+        gauges.insert("capture_skew_mean_ms".into(), s.mean_abs_skew_ns() / 1e6);
+        gauges.insert("capture_encode_ms".into(), s.last_encode_ns as f64 / 1e6);
+        gauges.insert("capture_jpeg_kib".into(), s.last_jpeg_bytes as f64 / 1024.0);
+    }
+    Telemetry {
+        node: NODE_NAME.into(),
+        robot_id: state.robot_id.clone(),
+        stamp_ns: unix_time_ns(),
+        counters,
+        gauges,
+    }
+}

@@ -1,0 +1,232 @@
+//! Safety rules of issue 7, each against the whole agent: the simulated
+//! Pioneer on a real pty behind the real ARCOS driver, real zenoh on loopback,
+//! a scripted perception server.
+
+mod agent_util;
+
+use std::time::{Duration, Instant};
+
+use agent_util::*;
+use sf_shared::wire::{CommandAction, ControllerState};
+
+/// The robot's own deceleration in these tests (PioneerConfig SETA), m/s^2.
+const ROBOT_DECEL: f64 = 1.5;
+/// Slack for scheduling, SIP period (100 ms) and control period (50 ms) on a
+/// loaded two-core machine.
+const SLACK_S: f64 = 0.8;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stale_estimates_stop_the_robot_within_the_configured_time() {
+    let rig = Rig::start("agent-stale", |_| {}).await;
+    let timeout_s = 0.5; // FollowConfig::default().estimate_timeout_s
+    let server = FakeServer::start(&rig, standing(8.0, 0.0), Duration::from_millis(150)).await;
+    follow_until_moving(&rig, 0.35).await;
+    server.pause();
+    let paused = Instant::now();
+    let speed_at_pause = speed_m_per_s(&rig.truth());
+    let stopped = rig
+        .wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) == 0.0)
+        .await
+        .expect("the robot stops without estimates");
+    let took_s = paused.elapsed().as_secs_f64();
+    let bound_s = timeout_s + speed_at_pause / ROBOT_DECEL + SLACK_S;
+    eprintln!(
+        "estimates paused at {speed_at_pause:.2} m/s: robot at rest after {took_s:.2} s \
+         (bound {bound_s:.2} s), at x = {:.2} m",
+        stopped.true_pose.x_m
+    );
+    assert!(took_s <= bound_s, "took {took_s:.2} s > {bound_s:.2} s");
+    let status = rig
+        .wait_status(Duration::from_secs(2), |s| {
+            s.controller == ControllerState::SafetyStop
+        })
+        .await;
+    assert!(
+        status.is_some(),
+        "no SafetyStop status: {:?}",
+        rig.last_status()
+    );
+    // It stays stopped while nothing fresh arrives...
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    assert_eq!(speed_m_per_s(&rig.truth()), 0.0);
+    // ...and follows again once estimates resume.
+    server.resume();
+    assert!(rig
+        .wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) > 0.1)
+        .await
+        .is_some());
+    server.kill().await;
+    rig.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn killing_the_perception_server_stops_the_robot_at_once() {
+    let rig = Rig::start("agent-kill", |_| {}).await;
+    let server = FakeServer::start(&rig, standing(8.0, 0.0), Duration::from_millis(150)).await;
+    // A second publisher without a token keeps estimates fresh, so only the
+    // vanished token can be what stops the robot.
+    let zombie = {
+        let session =
+            sf_shared::session::open(&sf_shared::config::ZenohSettings::connecting(&rig.endpoint))
+                .await
+                .expect("zombie session");
+        let keys = rig.keys.clone();
+        let sim = rig.sim.handle().clone();
+        tokio::spawn(async move {
+            let mut sequence = 1_000_000;
+            loop {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                let p = sim.snapshot().true_pose;
+                sequence += 1;
+                let e = sf_shared::wire::TargetEstimate {
+                    robot_id: keys.robot_id().to_string(),
+                    frame_sequence: sequence,
+                    capture_ns: sf_shared::unix_time_ns(),
+                    state: sf_shared::wire::TrackState::Tracking,
+                    range_m: 8.0 - p.x_m,
+                    bearing_rad: 0.0,
+                    sigma_range_m: 0.05,
+                    sigma_bearing_rad: 0.01,
+                    similarity: 0.9,
+                    ambiguous: false,
+                    range_method: sf_shared::wire::RangeMethod::Centre,
+                    timings: Default::default(),
+                };
+                let _ = session
+                    .put(keys.target(), sf_shared::wire::encode(&e))
+                    .await;
+            }
+        })
+    };
+    follow_until_moving(&rig, 0.35).await;
+    let speed_at_kill = speed_m_per_s(&rig.truth());
+    let killed = Instant::now();
+    server.kill().await;
+    rig.wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) == 0.0)
+        .await
+        .expect("the robot stops when the server's token vanishes");
+    let took_s = killed.elapsed().as_secs_f64();
+    // No estimate timeout in this bound: the stop is the token's.
+    let bound_s = speed_at_kill / ROBOT_DECEL + SLACK_S;
+    eprintln!("server killed at {speed_at_kill:.2} m/s: at rest after {took_s:.2} s (bound {bound_s:.2} s)");
+    assert!(took_s <= bound_s, "took {took_s:.2} s > {bound_s:.2} s");
+    // Fresh estimates keep coming, yet it stays stopped.
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    assert_eq!(speed_m_per_s(&rig.truth()), 0.0);
+    assert_eq!(
+        rig.last_status().map(|s| s.controller),
+        Some(ControllerState::SafetyStop)
+    );
+    zombie.abort();
+    let summary = rig.stop().await;
+    assert_eq!(
+        summary.counters.get("server_losses"),
+        Some(&1),
+        "{summary:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_e_stop_latches_until_cleared() {
+    let rig = Rig::start("agent-estop", |_| {}).await;
+    let server = FakeServer::start(&rig, standing(9.0, 0.0), Duration::from_millis(150)).await;
+    follow_until_moving(&rig, 0.35).await;
+    let speed = speed_m_per_s(&rig.truth());
+    let pressed = Instant::now();
+    rig.command(CommandAction::EStop).await;
+    rig.wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) == 0.0)
+        .await
+        .expect("e-stop stops the robot");
+    let took_s = pressed.elapsed().as_secs_f64();
+    eprintln!("e-stop at {speed:.2} m/s: at rest after {took_s:.2} s");
+    assert!(
+        took_s <= speed / ROBOT_DECEL + SLACK_S,
+        "took {took_s:.2} s"
+    );
+    assert!(rig
+        .wait_status(Duration::from_secs(2), |s| s.controller
+            == ControllerState::EStopped)
+        .await
+        .is_some());
+    // Start is refused while latched, with fresh estimates arriving.
+    rig.command(CommandAction::StartFollowing).await;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    assert_eq!(speed_m_per_s(&rig.truth()), 0.0);
+    assert_eq!(
+        rig.last_status().map(|s| s.controller),
+        Some(ControllerState::EStopped)
+    );
+    // Clearing goes to idle, still not moving.
+    rig.command(CommandAction::ClearEStop).await;
+    assert!(rig
+        .wait_status(Duration::from_secs(3), |s| s.controller
+            == ControllerState::Idle)
+        .await
+        .is_some());
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(speed_m_per_s(&rig.truth()), 0.0);
+    // An explicit start follows again.
+    follow_until_moving(&rig, 0.1).await;
+    server.kill().await;
+    rig.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bumper_hit_stops_and_latches_until_restart() {
+    let rig = Rig::start("agent-bumper", |_| {}).await;
+    let server = FakeServer::start(&rig, standing(9.0, 0.0), Duration::from_millis(150)).await;
+    follow_until_moving(&rig, 0.35).await;
+    rig.sim.handle().lock().faults.front_bumpers = 0b1;
+    rig.wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) == 0.0)
+        .await
+        .expect("bumper stops the robot");
+    rig.sim.handle().lock().faults.front_bumpers = 0;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    assert_eq!(
+        speed_m_per_s(&rig.truth()),
+        0.0,
+        "released bumper restarted the robot"
+    );
+    assert_eq!(
+        rig.last_status().map(|s| s.controller),
+        Some(ControllerState::SafetyStop)
+    );
+    follow_until_moving(&rig, 0.1).await;
+    server.kill().await;
+    rig.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lost_serial_link_is_reported_and_retried_and_never_driven_blind() {
+    let rig = Rig::start("agent-link", |_| {}).await;
+    let server = FakeServer::start(&rig, standing(12.0, 0.0), Duration::from_millis(150)).await;
+    follow_until_moving(&rig, 0.35).await;
+    // The robot goes silent: the driver declares the link lost after 1 s.
+    rig.sim.handle().lock().faults.silent = true;
+    let down = rig
+        .wait_status(Duration::from_secs(10), |s| !s.link_up)
+        .await
+        .expect("the status reports the link down");
+    assert_eq!(down.controller, ControllerState::SafetyStop);
+    // Not driven blind: the robot comes to rest (commanded zero, then its
+    // own watchdog) while the link is down.
+    rig.wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) == 0.0)
+        .await
+        .expect("robot at rest while the link is down");
+    // The driver reconnects on its own, and following resumes.
+    rig.sim.handle().lock().faults.silent = false;
+    assert!(
+        rig.wait_status(Duration::from_secs(20), |s| s.link_up
+            && s.controller == ControllerState::Following)
+            .await
+            .is_some(),
+        "no reconnection: {:?}",
+        rig.last_status()
+    );
+    server.kill().await;
+    let summary = rig.stop().await;
+    assert!(
+        summary.counters.get("link_losses").is_some_and(|n| *n >= 1),
+        "{summary:?}"
+    );
+}

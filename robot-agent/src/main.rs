@@ -36,6 +36,9 @@ enum Command {
         /// Stop after this many samples.
         #[arg(long)]
         count: Option<u64>,
+        /// Also print liveliness tokens (nodes coming and going) under the key expression.
+        #[arg(long)]
+        liveliness: bool,
     },
     /// A simulated Pioneer 3-AT speaking ARCOS on a pseudo-terminal.
     PioneerSim(robot_agent::commands::pioneer_sim::Args),
@@ -83,6 +86,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             listen,
             config,
             count,
+            liveliness,
         } => {
             let settings = ZenohSettings {
                 config_file: config,
@@ -96,15 +100,44 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 .await
                 .map_err(|e| anyhow::anyhow!("{e}"))
                 .with_context(|| format!("subscribing to {key_expr}"))?;
+            let alive = if liveliness {
+                Some(
+                    session
+                        .liveliness()
+                        .declare_subscriber(key_expr.as_str())
+                        .history(true)
+                        .await
+                        .map_err(|e| anyhow::anyhow!("{e}"))
+                        .with_context(|| format!("subscribing to liveliness {key_expr}"))?,
+                )
+            } else {
+                None
+            };
             eprintln!("robot-agent tap: subscribed to {key_expr}");
+            let mut tap = robot_agent::tap::Tap::new();
             let mut seen = 0u64;
-            while let Ok(sample) = subscriber.recv_async().await {
-                let payload = sample.payload().to_bytes();
-                let line = robot_agent::tap::describe_payload(
-                    sample.key_expr().as_str(),
-                    &sample.encoding().to_string(),
-                    &payload,
-                );
+            loop {
+                let line = tokio::select! {
+                    sample = subscriber.recv_async() => {
+                        let Ok(sample) = sample else { break };
+                        let payload = sample.payload().to_bytes();
+                        tap.line(
+                            sample.key_expr().as_str(),
+                            &sample.encoding().to_string(),
+                            &payload,
+                            std::time::Instant::now(),
+                        )
+                    }
+                    Some(Ok(token)) = async {
+                        match &alive {
+                            Some(alive) => Some(alive.recv_async().await),
+                            None => None,
+                        }
+                    } => robot_agent::tap::liveliness_line(
+                        token.key_expr().as_str(),
+                        token.kind() == zenoh::sample::SampleKind::Put,
+                    ),
+                };
                 println!("{line}");
                 seen += 1;
                 if count.is_some_and(|n| seen >= n) {

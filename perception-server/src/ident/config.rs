@@ -33,6 +33,23 @@ pub enum Normalisation {
     /// Grey world over the body region alone (also removes the clothes'
     /// own colour when it is uniform; measured for comparison).
     GreyWorldRegion,
+    /// One gain for all channels so the image's mean brightness is mid-grey
+    /// (cancels exposure and light level, keeps colour casts).
+    ExposureImage,
+    /// Each channel scaled so its image mean is mid-grey: grey world and
+    /// exposure together (cancels light level and colour cast).
+    ChannelMeanImage,
+    /// Each channel of the image histogram-equalised (`equalizeHist`):
+    /// invariant to any monotonic per-channel change (gain, gamma, colour
+    /// cast) up to clipping and quantisation.
+    EqualiseImage,
+    /// Per-channel means to mid-grey over the person's surround (the torso
+    /// box scaled by `surround_scale`), not the whole image: a colour cast
+    /// and light level are local, and the rest of the scene changes as the
+    /// robot moves.
+    ChannelMeanSurround,
+    /// Per-channel equalisation over the person's surround.
+    EqualiseSurround,
 }
 
 /// How two histograms are compared (OpenCV `compareHist`), mapped to a
@@ -66,6 +83,13 @@ pub struct IdentConfig {
     pub hue_bins: u32,
     /// Saturation bins (hue-saturation and saturation weighting).
     pub sat_bins: u32,
+    /// Passes of a circular `[1, 2, 1] / 4` blur along hue (0: none, the
+    /// paper). Spreads each bin into its neighbours so a hue drift smaller
+    /// than a bin does not look like a different colour.
+    pub hue_smoothing_passes: u32,
+    /// Size of the surround window of the `*_surround` normalisations, in
+    /// multiples of the region's bounding box (both axes, same centre).
+    pub surround_scale: f32,
     /// Pixels below this saturation (0..255) are ignored: their hue is noise.
     pub min_saturation: u8,
     /// Pixels darker than this value (0..255) are ignored.
@@ -81,6 +105,9 @@ pub struct IdentConfig {
     pub accept_threshold: f32,
     /// Best and second-best both matching and closer than this: ambiguous.
     pub ambiguity_margin: f32,
+    /// Two matching candidates at least this similar to each other look
+    /// alike: ambiguous, however close the template is to one of them.
+    pub lookalike_similarity: f32,
     /// Template update rate per accepted frame (0 disables adaptation).
     pub adaptation_rate: f32,
     /// Adapt only when the match is at least this similar.
@@ -95,19 +122,22 @@ impl Default for IdentConfig {
     fn default() -> Self {
         Self {
             descriptor: DescriptorKind::HueSat,
-            lower_body: true,
+            lower_body: false,
             lower_weight: 0.4,
-            normalisation: Normalisation::GreyWorldImage,
+            normalisation: Normalisation::EqualiseSurround,
             method: Method::Bhattacharyya,
             hue_bins: 30,
             sat_bins: 8,
+            hue_smoothing_passes: 1,
+            surround_scale: 3.0,
             min_saturation: 40,
             min_value: 25,
             max_value: 250,
             min_region_px: 200,
             min_colour_fraction: 0.15,
-            accept_threshold: 0.6,
+            accept_threshold: 0.55,
             ambiguity_margin: 0.08,
+            lookalike_similarity: 0.75,
             adaptation_rate: 0.05,
             adapt_min_similarity: 0.75,
             torso_per_shoulder_width: 1.5,
@@ -126,6 +156,11 @@ impl IdentConfig {
             lower_body: false,
             normalisation: Normalisation::None,
             adaptation_rate: 0.0,
+            hue_smoothing_passes: 0,
+            // The paper takes the best match above the threshold: no
+            // ambiguity report except exact ties and identical twins.
+            ambiguity_margin: 0.0,
+            lookalike_similarity: 1.0,
             ..Self::default()
         }
     }
@@ -136,6 +171,13 @@ impl Validate for IdentConfig {
         check_range(prefix, "lower_weight", self.lower_weight, 0.0, 1.0)?;
         check_range(prefix, "hue_bins", self.hue_bins, 2, 180)?;
         check_range(prefix, "sat_bins", self.sat_bins, 1, 64)?;
+        check_range(
+            prefix,
+            "hue_smoothing_passes",
+            self.hue_smoothing_passes,
+            0,
+            8,
+        )?;
         check_range(prefix, "min_value", self.min_value, 0, 254)?;
         if self.max_value <= self.min_value {
             return Err(ConfigError::OutOfRange {
@@ -154,6 +196,13 @@ impl Validate for IdentConfig {
         )?;
         check_range(prefix, "accept_threshold", self.accept_threshold, -1.0, 1.0)?;
         check_range(prefix, "ambiguity_margin", self.ambiguity_margin, 0.0, 2.0)?;
+        check_range(
+            prefix,
+            "lookalike_similarity",
+            self.lookalike_similarity,
+            -1.0,
+            1.0,
+        )?;
         check_range(prefix, "adaptation_rate", self.adaptation_rate, 0.0, 1.0)?;
         check_range(
             prefix,

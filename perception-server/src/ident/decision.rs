@@ -45,6 +45,42 @@ impl Decision {
     }
 }
 
+/// [`decide`], then also ambiguous when another candidate at or above the
+/// threshold looks like the top one: `pair_similarity(top, other)` (the
+/// candidates compared with each other) at or above `lookalike_similarity`.
+/// That catches two people in the same clothes even when the template
+/// happens to be closer to one of them.
+pub fn decide_with_lookalikes(
+    similarities: &[Option<f64>],
+    accept_threshold: f64,
+    ambiguity_margin: f64,
+    lookalike_similarity: f64,
+    mut pair_similarity: impl FnMut(usize, usize) -> Option<f64>,
+) -> Decision {
+    let mut decision = decide(similarities, accept_threshold, ambiguity_margin);
+    let Some(&top) = decision.contenders.first() else {
+        return decision;
+    };
+    let mut others: Vec<(usize, f64)> = decision
+        .similarities
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.map(|v| (i, v)))
+        .filter(|(i, v)| *v >= accept_threshold && !decision.contenders.contains(i))
+        .collect();
+    others.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    for (other, _) in others {
+        if pair_similarity(top, other).is_some_and(|s| s >= lookalike_similarity) {
+            decision.contenders.push(other);
+        }
+    }
+    decision.ambiguous = decision.contenders.len() > 1;
+    if decision.ambiguous {
+        decision.best = None;
+    }
+    decision
+}
+
 /// Decides over `similarities` (one per candidate): candidates at or above
 /// `accept_threshold` are matches; the top match is the target unless
 /// another match is within `ambiguity_margin` of it (a tie is ambiguous). NaN scores count as
@@ -142,6 +178,27 @@ mod tests {
         let d = decide(&[], 0.6, 0.08);
         assert!(!d.no_colour);
         assert_eq!(d.verdict(), "nobody");
+    }
+
+    #[test]
+    fn a_matching_lookalike_makes_it_ambiguous_even_outside_the_margin() {
+        let sims = [Some(0.95), Some(0.7), Some(0.65)];
+        // 0 and 2 look alike; 1 does not.
+        let pair = |a: usize, b: usize| match (a.min(b), a.max(b)) {
+            (0, 2) => Some(0.9),
+            _ => Some(0.2),
+        };
+        let d = decide_with_lookalikes(&sims, 0.6, 0.08, 0.75, pair);
+        assert!(d.ambiguous);
+        assert_eq!(d.best, None);
+        assert_eq!(d.contenders, vec![0, 2]);
+        // Below the threshold a look-alike does not matter.
+        let d = decide_with_lookalikes(&[Some(0.95), Some(0.5)], 0.6, 0.08, 0.75, |_, _| Some(1.0));
+        assert_eq!(d.best, Some(0));
+        // Unlike candidates: the plain decision.
+        let d = decide_with_lookalikes(&sims, 0.6, 0.08, 0.75, |_, _| Some(0.3));
+        assert_eq!(d.best, Some(0));
+        assert!(!d.ambiguous);
     }
 
     #[test]

@@ -37,6 +37,8 @@ pub struct DescriptorSpec {
     pub hue_bins: u32,
     /// Saturation bins (hue-saturation only; 1 otherwise).
     pub sat_bins: u32,
+    /// Hue blur passes.
+    pub hue_smoothing_passes: u32,
     /// Colour normalisation before HSV.
     pub normalisation: Normalisation,
     /// Saturation mask, 0..255.
@@ -57,6 +59,7 @@ impl DescriptorSpec {
                 DescriptorKind::HueSat => config.sat_bins,
                 DescriptorKind::Hue | DescriptorKind::SatWeightedHue => 1,
             },
+            hue_smoothing_passes: config.hue_smoothing_passes,
             normalisation: config.normalisation,
             min_saturation: config.min_saturation,
             min_value: config.min_value,
@@ -152,6 +155,8 @@ pub struct FrameColour<'a> {
     image: &'a Mat,
     config: &'a IdentConfig,
     image_gains: Option<[f64; 3]>,
+    /// The whole image after per-channel equalisation, for `EqualiseImage`.
+    equalised: Option<Mat>,
 }
 
 impl<'a> FrameColour<'a> {
@@ -163,17 +168,33 @@ impl<'a> FrameColour<'a> {
             });
         }
         let image_gains = match config.normalisation {
-            Normalisation::GreyWorldImage => {
+            Normalisation::GreyWorldImage
+            | Normalisation::ExposureImage
+            | Normalisation::ChannelMeanImage => {
                 let means =
                     core::mean(image_bgr, &core::no_array()).map_err(cv("averaging the image"))?;
-                Some(grey_world_gains([means[0], means[1], means[2]]))
+                let means = [means[0], means[1], means[2]];
+                Some(match config.normalisation {
+                    Normalisation::GreyWorldImage => grey_world_gains(means),
+                    Normalisation::ExposureImage => exposure_gains(means),
+                    _ => channel_mean_gains(means),
+                })
             }
-            Normalisation::None | Normalisation::GreyWorldRegion => None,
+            Normalisation::None
+            | Normalisation::GreyWorldRegion
+            | Normalisation::EqualiseImage
+            | Normalisation::ChannelMeanSurround
+            | Normalisation::EqualiseSurround => None,
+        };
+        let equalised = match config.normalisation {
+            Normalisation::EqualiseImage => Some(equalise_channels(image_bgr)?),
+            _ => None,
         };
         Ok(Self {
             image: image_bgr,
             config,
             image_gains,
+            equalised,
         })
     }
 
@@ -252,12 +273,43 @@ impl<'a> FrameColour<'a> {
                 min: config.min_region_px,
             });
         }
-        let crop = Mat::roi(self.image, roi)
-            .and_then(|m| m.try_clone())
-            .map_err(cv("cropping the region"))?;
+        let surround = scaled_rect(roi, config.surround_scale, width, height);
+        let crop = match config.normalisation {
+            Normalisation::EqualiseSurround => {
+                let window = Mat::roi(self.image, surround)
+                    .and_then(|m| m.try_clone())
+                    .map_err(cv("cropping the surround"))?;
+                let equalised = equalise_channels(&window)?;
+                let inner = Rect::new(
+                    roi.x - surround.x,
+                    roi.y - surround.y,
+                    roi.width,
+                    roi.height,
+                );
+                Mat::roi(&equalised, inner)
+                    .and_then(|m| m.try_clone())
+                    .map_err(cv("cropping the region"))?
+            }
+            _ => {
+                let source = self.equalised.as_ref().unwrap_or(self.image);
+                Mat::roi(source, roi)
+                    .and_then(|m| m.try_clone())
+                    .map_err(cv("cropping the region"))?
+            }
+        };
         let gains = match config.normalisation {
-            Normalisation::None => None,
-            Normalisation::GreyWorldImage => self.image_gains,
+            Normalisation::None
+            | Normalisation::EqualiseImage
+            | Normalisation::EqualiseSurround => None,
+            Normalisation::ChannelMeanSurround => {
+                let window = Mat::roi(self.image, surround).map_err(cv("cropping the surround"))?;
+                let means =
+                    core::mean(&window, &core::no_array()).map_err(cv("averaging the surround"))?;
+                Some(channel_mean_gains([means[0], means[1], means[2]]))
+            }
+            Normalisation::GreyWorldImage
+            | Normalisation::ExposureImage
+            | Normalisation::ChannelMeanImage => self.image_gains,
             Normalisation::GreyWorldRegion => {
                 let means = core::mean(&crop, &mask).map_err(cv("averaging the region"))?;
                 Some(grey_world_gains([means[0], means[1], means[2]]))
@@ -327,6 +379,23 @@ fn bounding_rect(region: &Region, width: i32, height: i32) -> Option<Rect> {
     (x1 > x0 && y1 > y0).then(|| Rect::new(x0, y0, x1 - x0, y1 - y0))
 }
 
+/// `rect` scaled by `scale` about its centre; moved inside the image at an
+/// edge, clipped where it is larger than the image.
+fn scaled_rect(rect: Rect, scale: f32, width: i32, height: i32) -> Rect {
+    let w = (rect.width as f32 * scale).round() as i32;
+    let h = (rect.height as f32 * scale).round() as i32;
+    let x0 = (rect.x + rect.width / 2 - w / 2).clamp(0, (width - w).max(0));
+    let y0 = (rect.y + rect.height / 2 - h / 2).clamp(0, (height - h).max(0));
+    let x1 = (x0 + w).clamp(0, width);
+    let y1 = (y0 + h).clamp(0, height);
+    // Always contains `rect` (which is inside the image).
+    let x0 = x0.min(rect.x);
+    let y0 = y0.min(rect.y);
+    let x1 = x1.max(rect.x + rect.width);
+    let y1 = y1.max(rect.y + rect.height);
+    Rect::new(x0, y0, x1 - x0, y1 - y0)
+}
+
 /// Channel gains that make the B, G, R means equal to their average.
 pub fn grey_world_gains(means_bgr: [f64; 3]) -> [f64; 3] {
     let grey = (means_bgr[0] + means_bgr[1] + means_bgr[2]) / 3.0;
@@ -337,6 +406,44 @@ pub fn grey_world_gains(means_bgr: [f64; 3]) -> [f64; 3] {
             1.0
         }
     })
+}
+
+/// Mean brightness the exposure normalisations scale to.
+const MID_GREY: f64 = 128.0;
+/// Exposure gains are clamped to this factor either way.
+const MAX_EXPOSURE_GAIN: f64 = 8.0;
+
+/// One gain for all channels that brings the mean brightness to mid-grey.
+pub fn exposure_gains(means_bgr: [f64; 3]) -> [f64; 3] {
+    let grey = (means_bgr[0] + means_bgr[1] + means_bgr[2]) / 3.0;
+    let gain = if grey > 0.5 {
+        (MID_GREY / grey).clamp(1.0 / MAX_EXPOSURE_GAIN, MAX_EXPOSURE_GAIN)
+    } else {
+        1.0
+    };
+    [gain; 3]
+}
+
+/// Per-channel gains that bring each channel's mean to mid-grey.
+pub fn channel_mean_gains(means_bgr: [f64; 3]) -> [f64; 3] {
+    let exposure = exposure_gains(means_bgr)[0];
+    let balance = grey_world_gains(means_bgr);
+    balance.map(|b| (b * exposure).clamp(1.0 / MAX_EXPOSURE_GAIN, MAX_EXPOSURE_GAIN))
+}
+
+/// Each channel histogram-equalised.
+fn equalise_channels(bgr: &Mat) -> Result<Mat, IdentError> {
+    let mut channels: Vector<Mat> = Vector::new();
+    core::split(bgr, &mut channels).map_err(cv("splitting channels"))?;
+    let mut equalised: Vector<Mat> = Vector::new();
+    for channel in channels.iter() {
+        let mut out = Mat::default();
+        imgproc::equalize_hist(&channel, &mut out).map_err(cv("equalising a channel"))?;
+        equalised.push(out);
+    }
+    let mut out = Mat::default();
+    core::merge(&equalised, &mut out).map_err(cv("merging channels"))?;
+    Ok(out)
 }
 
 fn apply_gains(bgr: &Mat, gains: [f64; 3]) -> Result<Mat, IdentError> {
@@ -433,7 +540,32 @@ fn hsv_histogram(hsv: &Mat, mask: &Mat, config: &IdentConfig) -> Result<Vec<f32>
             min_percent: 100.0 * config.min_colour_fraction,
         });
     }
+    let sat_bins = values.len() / config.hue_bins.max(1) as usize;
+    let values = smooth_hue(values, sat_bins, config.hue_smoothing_passes);
     Ok(values.into_iter().map(|v| v / total).collect())
+}
+
+/// Circular `[1, 2, 1] / 4` blur along hue (the major axis of a hue-major
+/// histogram with `sat_bins` values per hue bin), `passes` times. Keeps the sum.
+pub fn smooth_hue(mut values: Vec<f32>, sat_bins: usize, passes: u32) -> Vec<f32> {
+    let sat_bins = sat_bins.max(1);
+    let hue_bins = values.len() / sat_bins;
+    if hue_bins < 3 {
+        return values;
+    }
+    for _ in 0..passes {
+        let previous = values.clone();
+        for h in 0..hue_bins {
+            let before = (h + hue_bins - 1) % hue_bins;
+            let after = (h + 1) % hue_bins;
+            for s in 0..sat_bins {
+                values[h * sat_bins + s] = 0.25 * previous[before * sat_bins + s]
+                    + 0.5 * previous[h * sat_bins + s]
+                    + 0.25 * previous[after * sat_bins + s];
+            }
+        }
+    }
+    values
 }
 
 /// Describes one person with a layout's part indices.
@@ -581,6 +713,62 @@ mod tests {
         let grey_world = score(Normalisation::GreyWorldImage);
         assert!(grey_world > raw + 0.2, "raw {raw}, grey world {grey_world}");
         assert!(grey_world > 0.8, "{grey_world}");
+    }
+
+    #[test]
+    fn exposure_normalisation_cancels_a_light_level_change() {
+        let bright = image_with_shirt([160.0, 140.0, 40.0]);
+        let dark = apply_gains(&bright, [0.3, 0.3, 0.3]).expect("gains");
+        let parts = PartIndices::coco18();
+        let score = |normalisation| {
+            let config = config(DescriptorKind::HueSat, normalisation);
+            let a = describe_with_parts(&bright, &person(), &parts, &config).expect("bright");
+            let b = describe_with_parts(&dark, &person(), &parts, &config).expect("dark");
+            descriptor_similarity(&a, &b, Method::Bhattacharyya, 0.0).expect("compare")
+        };
+        for normalisation in [
+            Normalisation::ExposureImage,
+            Normalisation::ChannelMeanImage,
+        ] {
+            let s = score(normalisation);
+            assert!(s > 0.9, "{normalisation:?}: {s}");
+        }
+        let g = channel_mean_gains([32.0, 64.0, 64.0]);
+        assert!(
+            (g[0] - 4.0).abs() < 1e-9 && (g[1] - 2.0).abs() < 1e-9,
+            "{g:?}"
+        );
+        assert_eq!(exposure_gains([0.0; 3]), [1.0; 3]);
+    }
+
+    #[test]
+    fn hue_smoothing_is_circular_and_keeps_the_sum() {
+        let mut h = vec![0.0; 6];
+        h[0] = 1.0;
+        let s = smooth_hue(h.clone(), 1, 1);
+        assert_eq!(s, vec![0.5, 0.25, 0.0, 0.0, 0.0, 0.25]);
+        // Two saturation bins per hue: each saturation column blurs on its own.
+        let mut hs = vec![0.0; 8];
+        hs[1] = 1.0;
+        let s = smooth_hue(hs, 2, 1);
+        assert_eq!(s, vec![0.0, 0.5, 0.0, 0.25, 0.0, 0.0, 0.0, 0.25]);
+        assert_eq!(smooth_hue(h.clone(), 1, 0), h);
+        let total: f32 = smooth_hue(h, 1, 3).iter().sum();
+        assert!((total - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn surround_windows_grow_about_the_centre_and_stay_inside() {
+        let r = scaled_rect(Rect::new(40, 40, 20, 10), 3.0, 200, 100);
+        assert_eq!(r, Rect::new(20, 30, 60, 30));
+        // At the edge the window moves inside rather than shrinking.
+        let edge = scaled_rect(Rect::new(0, 0, 20, 10), 3.0, 200, 100);
+        assert_eq!(edge, Rect::new(0, 0, 60, 30));
+        let far_edge = scaled_rect(Rect::new(180, 90, 20, 10), 3.0, 200, 100);
+        assert_eq!(far_edge, Rect::new(140, 70, 60, 30));
+        // Larger than the image: the whole image.
+        let all = scaled_rect(Rect::new(90, 40, 20, 20), 20.0, 200, 100);
+        assert_eq!(all, Rect::new(0, 0, 200, 100));
     }
 
     #[test]

@@ -32,6 +32,7 @@
 pub mod config;
 pub mod decision;
 pub mod descriptor;
+pub mod lighting;
 pub mod region;
 pub mod template;
 
@@ -40,7 +41,7 @@ use std::path::PathBuf;
 use opencv::core::Mat;
 
 pub use config::{DescriptorKind, IdentConfig, Method, Normalisation};
-pub use decision::{decide, Decision};
+pub use decision::{decide, decide_with_lookalikes, Decision};
 pub use descriptor::{Descriptor, DescriptorSpec};
 pub use region::PartIndices;
 pub use template::{enroll, Enrolment, PersonChoice, Template, TemplateSource};
@@ -108,12 +109,12 @@ pub enum IdentError {
         message: String,
     },
     /// A template file could not be read or written.
-    #[error("template {path}: {source}")]
+    #[error("template {path}: {cause}")]
     Io {
         /// The file.
         path: PathBuf,
-        /// Why.
-        source: std::io::Error,
+        /// Why (not a `source`: the message already says it).
+        cause: std::io::Error,
     },
     /// A template file is not a valid template.
     #[error("template {path}: {message}")]
@@ -180,9 +181,28 @@ pub fn identify(
         .iter()
         .map(|c| c.as_ref().map(|d| template.similarity(d)).transpose())
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(decide(
+    let config = &template.config;
+    let mut pair_error = None;
+    let decision = decide_with_lookalikes(
         &similarities,
-        f64::from(template.config.accept_threshold),
-        f64::from(template.config.ambiguity_margin),
-    ))
+        f64::from(config.accept_threshold),
+        f64::from(config.ambiguity_margin),
+        f64::from(config.lookalike_similarity),
+        |a, b| match (candidates.get(a)?, candidates.get(b)?) {
+            (Some(x), Some(y)) => {
+                match descriptor::descriptor_similarity(x, y, config.method, config.lower_weight) {
+                    Ok(s) => Some(s),
+                    Err(err) => {
+                        pair_error.get_or_insert(err);
+                        None
+                    }
+                }
+            }
+            _ => None,
+        },
+    );
+    match pair_error {
+        Some(err) => Err(err),
+        None => Ok(decision),
+    }
 }

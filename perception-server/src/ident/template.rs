@@ -244,9 +244,9 @@ impl Template {
 
     /// Reads a template file.
     pub fn load(path: &Path) -> Result<Self, IdentError> {
-        let text = std::fs::read_to_string(path).map_err(|source| IdentError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| IdentError::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         })?;
         Self::from_json(&text, path)
     }
@@ -260,9 +260,9 @@ impl Template {
     /// Writes the template (to a temporary file first, then renamed, so a
     /// reader never sees half a template).
     pub fn save(&self, path: &Path) -> Result<(), IdentError> {
-        let io = |source| IdentError::Io {
+        let io = |cause| IdentError::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         };
         let mut temporary = path.as_os_str().to_owned();
         temporary.push(".tmp");

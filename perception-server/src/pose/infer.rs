@@ -135,6 +135,12 @@ pub struct RuntimeConfig {
     pub intra_threads: usize,
     /// GPU index for CUDA/TensorRT.
     pub device_id: i32,
+    /// Let ONNX Runtime's idle worker threads spin-wait for the next
+    /// operator (ONNX Runtime's own default). Off here: spinning threads keep
+    /// burning CPU after a run, which slows the decoding, identification and
+    /// resizing that follow on a machine with few cores (docs/pose.md has
+    /// the measurement).
+    pub intra_op_spinning: bool,
 }
 
 impl Default for RuntimeConfig {
@@ -144,6 +150,7 @@ impl Default for RuntimeConfig {
             provider: Provider::Cpu,
             intra_threads: 0,
             device_id: 0,
+            intra_op_spinning: false,
         }
     }
 }
@@ -301,6 +308,9 @@ impl PoseNet {
             .map_err(ort_err("creating session options"))?
             .with_execution_providers(providers)
             .map_err(|err| provider_error(runtime.provider, err.to_string()))?;
+        builder = builder
+            .with_intra_op_spinning(runtime.intra_op_spinning)
+            .map_err(ort_err("setting intra-op spinning"))?;
         if runtime.intra_threads > 0 {
             builder = builder
                 .with_intra_threads(runtime.intra_threads)
@@ -411,7 +421,9 @@ impl PoseNet {
         }
     }
 
-    fn preprocess(&mut self, images: &[&Mat]) -> Result<(), InferError> {
+    /// First half of [`PoseNet::run`]: stretches and packs `images` into the
+    /// input tensor (for benchmarks that time the stages alone).
+    pub fn preprocess(&mut self, images: &[&Mat]) -> Result<(), InferError> {
         let (width, height) = self.input_size();
         let plane = width * height;
         let per_image = plane * 3;
@@ -472,7 +484,9 @@ impl PoseNet {
         Ok(())
     }
 
-    fn infer(&mut self) -> Result<(), InferError> {
+    /// Second half of [`PoseNet::run`]: runs the network on what the last
+    /// [`PoseNet::preprocess`] packed.
+    pub fn infer(&mut self) -> Result<(), InferError> {
         let batch = self.batch;
         let per_run = match self.fixed_batch {
             Some(fixed) if fixed != batch => fixed,

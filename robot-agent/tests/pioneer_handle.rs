@@ -92,3 +92,23 @@ async fn handle_reports_a_missing_port_and_keeps_trying() {
     let last = handle.shutdown_async().await;
     assert!(!last.link_up && last.last_error.is_some());
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_cuts_short_the_probing_for_an_absent_robot() {
+    let sim = sim(SimConfig::default());
+    sim.handle().lock().faults.silent = true;
+    let opener = SerialOpener {
+        path: sim.slave_path().to_path_buf(),
+    };
+    // Defaults: 5 bauds x 3 tries x (250 ms listen + 1 s SYNC0 wait) = about 19 s of probing.
+    let cfg = robot_agent::pioneer::PioneerConfig {
+        port: sim.slave_path().to_path_buf(),
+        ..Default::default()
+    };
+    let handle = PioneerHandle::spawn(Box::new(opener), &cfg).expect("spawn");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let last = tokio::time::timeout(Duration::from_secs(10), handle.shutdown_async())
+        .await
+        .expect("shutdown waited for the whole baud probe");
+    assert!(!last.link_up);
+}

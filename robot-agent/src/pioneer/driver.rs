@@ -17,6 +17,8 @@
 //!   SYNC0: SIPs mean "left open", answered by VEL 0, RVEL 0, CLOSE.
 
 use std::io;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use sf_shared::config::{ConfigError, Validate};
@@ -209,6 +211,7 @@ fn handshake(
     cfg: &PioneerConfig,
     port: &str,
     recoveries: &mut u64,
+    abort: &AtomicBool,
 ) -> Result<RobotIdentity, PioneerError> {
     let io_err = |source| PioneerError::Io {
         port: port.to_string(),
@@ -222,6 +225,9 @@ fn handshake(
         conn.link.clear_input().map_err(io_err)?;
         conn.decoder.clear();
         for _ in 0..cfg.sync_tries_per_baud {
+            if abort.load(Ordering::SeqCst) {
+                return Err(PioneerError::ShutDown);
+            }
             match sync_once(conn, cfg).map_err(io_err)? {
                 SyncOutcome::Synced(id) => return Ok(id),
                 SyncOutcome::LeftOpen => {
@@ -295,6 +301,7 @@ pub struct Pioneer {
     last_rx: Instant,
     next_reconnect: Instant,
     shut_down: bool,
+    abort: Arc<AtomicBool>,
 }
 
 impl std::fmt::Debug for Pioneer {
@@ -332,6 +339,7 @@ impl Pioneer {
             last_rx: now,
             next_reconnect: now,
             shut_down: false,
+            abort: Arc::new(AtomicBool::new(false)),
         })
     }
 
@@ -341,6 +349,13 @@ impl Pioneer {
         let mut driver = Self::new(opener, cfg)?;
         driver.open_session()?;
         Ok(driver)
+    }
+
+    /// A flag that, once set (from any thread), makes a handshake in
+    /// progress give up at its next attempt with [`PioneerError::ShutDown`],
+    /// so a shutdown need not wait for every baud to time out.
+    pub fn abort_flag(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.abort)
     }
 
     /// The latest status.
@@ -640,6 +655,7 @@ impl Pioneer {
             &self.cfg,
             &port,
             &mut self.status.left_open_recoveries,
+            &self.abort,
         )?;
         let conv = match self.cfg.dist_mm_per_unit {
             Some(d) => ConvFactors::with_dist(d),

@@ -4,6 +4,8 @@
 //! thread never queues stale motion); the status comes back the same way.
 //! The thread owns the blocking serial port and services it every 20 ms.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -29,6 +31,7 @@ struct Intent {
 pub struct PioneerHandle {
     intent: watch::Sender<Intent>,
     status: watch::Receiver<PioneerStatus>,
+    abort: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -41,6 +44,7 @@ impl PioneerHandle {
     /// `link_up` and `last_error`.
     pub fn spawn(opener: Box<dyn LinkOpener>, cfg: &PioneerConfig) -> Result<Self, PioneerError> {
         let driver = Pioneer::new(opener, cfg)?;
+        let abort = driver.abort_flag();
         let (intent_tx, intent_rx) = watch::channel(Intent::default());
         let (status_tx, status_rx) = watch::channel(driver.status().clone());
         let thread = std::thread::Builder::new()
@@ -53,6 +57,7 @@ impl PioneerHandle {
         Ok(Self {
             intent: intent_tx,
             status: status_rx,
+            abort,
             thread: Some(thread),
         })
     }
@@ -124,6 +129,8 @@ impl PioneerHandle {
 
     fn stop_thread(&mut self) {
         self.intent.send_modify(|i| i.shutdown = true);
+        // Cut short a reconnect that is probing for an absent robot.
+        self.abort.store(true, Ordering::SeqCst);
         if let Some(t) = self.thread.take() {
             if t.join().is_err() {
                 tracing::error!("pioneer: driver thread panicked");

@@ -883,6 +883,33 @@ mod tests {
     }
 
     #[test]
+    fn revival_means_a_step_on_an_old_setpoint() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        robot.receive(t, &Command::Vel(200).to_frame());
+        robot.receive(t, &Command::Rvel(20).to_frame());
+        robot.advance(t + ms(3000));
+        assert_eq!(robot.snapshot().watchdog_trips, 1);
+        // A fresh request replacing both setpoints is a new command, not a revival.
+        let mut burst = Command::Vel(150).to_frame();
+        burst.extend(Command::Rvel(-10).to_frame());
+        robot.receive(t + ms(3000), &burst);
+        robot.advance(t + ms(6000));
+        assert_eq!(robot.snapshot().revivals, 0);
+        assert_eq!(robot.snapshot().watchdog_trips, 2);
+        // VEL 0 alone leaves the old turn in force until the next step.
+        robot.receive(t + ms(6000), &Command::Vel(0).to_frame());
+        robot.advance(t + ms(6100));
+        assert_eq!(robot.snapshot().revivals, 1);
+        assert!(
+            robot.snapshot().turn_deg_per_s < 0.0,
+            "resumed the old turn"
+        );
+    }
+
+    #[test]
     fn close_returns_to_wait_and_stops() {
         let mut robot = SimRobot::new(SimConfig::default());
         let mut t = Duration::ZERO;

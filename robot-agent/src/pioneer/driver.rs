@@ -505,7 +505,9 @@ impl Pioneer {
         } else if p.id == CONFIG_PACKET {
             match RobotConfigPacket::parse(p) {
                 Ok(cfg) => {
-                    if cfg.watchdog_ms > 0 {
+                    // Trust only plausible values: a firmware with another
+                    // CONFIG layout must not make every write look late.
+                    if (500..=60_000).contains(&cfg.watchdog_ms) {
                         self.watchdog = self
                             .watchdog
                             .min(Duration::from_millis(u64::from(cfg.watchdog_ms)));

@@ -9,6 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use robot_agent::agent::{run_agent, AgentConfig, AgentSummary};
+use robot_agent::capture::StereoSource;
 use robot_agent::pioneer::{PioneerConfig, PioneerHandle, SerialOpener};
 use robot_agent::sim::{PtySim, SimConfig, SimSnapshot};
 use sf_shared::config::ZenohSettings;
@@ -57,6 +58,15 @@ pub fn pioneer_config(sim: &PtySim) -> PioneerConfig {
 impl Rig {
     /// Starts the simulator, the driver, and the agent (no cameras).
     pub async fn start(test: &str, tweak: impl FnOnce(&mut AgentConfig)) -> Rig {
+        Self::start_with_source(test, tweak, |_| None).await
+    }
+
+    /// Starts with a camera source built from the final config.
+    pub async fn start_with_source(
+        test: &str,
+        tweak: impl FnOnce(&mut AgentConfig),
+        source: impl FnOnce(&AgentConfig) -> Option<Box<dyn StereoSource>>,
+    ) -> Rig {
         let sim = PtySim::spawn(SimConfig::default(), None).expect("pty simulator");
         let port = free_loopback_port().expect("free port");
         let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -81,8 +91,9 @@ impl Rig {
             .await
             .expect("driver connects to the simulated Pioneer");
         let session = open(&cfg.zenoh).await.expect("agent session");
+        let source = source(&cfg);
         let (stop_tx, stop_rx) = oneshot::channel::<()>();
-        let agent = tokio::spawn(run_agent(cfg, session, Box::new(handle), None, async {
+        let agent = tokio::spawn(run_agent(cfg, session, Box::new(handle), source, async {
             let _ = stop_rx.await;
         }));
         let operator = open(&ZenohSettings::connecting(&endpoint))

@@ -16,7 +16,7 @@
 //! The inbox holds at most one complete pair per robot: a newer pair
 //! replaces the waiting one (counted as superseded), so a slow network or a
 //! slow CPU costs frames, never latency or memory. Robots are served in
-//! turn, oldest waiting frame first. Every payload that does not decode is
+//! turn: the one that has waited longest first. Every payload that does not decode is
 //! counted under its robot and skipped; nothing from outside stops the
 //! server. Inference and OpenCV are synchronous, so they run on their own
 //! named thread; zenoh's callbacks only move data.
@@ -100,7 +100,10 @@ struct EnrolRequest {
 #[derive(Debug)]
 struct InboxState {
     pairer: FramePairer,
-    newest: BTreeMap<String, (StereoFrame, Instant)>,
+    /// Per robot: the newest complete pair, when it arrived, and since when
+    /// the robot has had a pair waiting (kept when a newer pair supersedes
+    /// the waiting one, so robots are served in turn).
+    newest: BTreeMap<String, (StereoFrame, Instant, Instant)>,
     enrolments: VecDeque<EnrolRequest>,
     /// Per-robot counters kept by the callbacks.
     counters: BTreeMap<String, BTreeMap<&'static str, u64>>,
@@ -166,13 +169,15 @@ impl Inbox {
         let Some(pair) = state.pairer.accept(frame) else {
             return;
         };
-        if state
-            .newest
-            .insert(robot.clone(), (pair, Instant::now()))
-            .is_some()
-        {
+        let now = Instant::now();
+        let waiting_since = state.newest.get(&robot).map(|(_, _, since)| *since);
+        if waiting_since.is_some() {
             state.count(&robot, "frames_superseded");
         }
+        let waiting_since = waiting_since.unwrap_or(now);
+        state
+            .newest
+            .insert(robot.clone(), (pair, now, waiting_since));
         drop(state);
         self.ready.notify_one();
     }
@@ -331,13 +336,13 @@ impl Worker {
             if let Some(request) = state.enrolments.pop_front() {
                 return Work::Enrol(request);
             }
-            let oldest = state
+            let longest_waiting = state
                 .newest
                 .iter()
-                .min_by_key(|(_, (_, received))| *received)
+                .min_by_key(|(_, (_, _, since))| *since)
                 .map(|(robot, _)| robot.clone());
-            if let Some(robot) = oldest {
-                if let Some((frame, received)) = state.newest.remove(&robot) {
+            if let Some(robot) = longest_waiting {
+                if let Some((frame, received, _)) = state.newest.remove(&robot) {
                     return Work::Frame(robot, Box::new(frame), received);
                 }
             }

@@ -1,0 +1,377 @@
+//! End to end over zenoh on loopback: the real `perception-server run`
+//! process serves two robots at once. This test is their robots: it streams
+//! composited stereo frames of a known scene for each (real people from
+//! bus.jpg pasted at exact pinhole geometry over a real background), enrols
+//! each robot's target live through the `follow/<robot>/enroll` queryable,
+//! slips a corrupt payload in, and checks that the server answers with
+//! `TargetEstimate`s whose ranges match the scene (3 % of Z at 2 m, 6 % at
+//! 5 m), that each robot keeps its own target, and that the corrupt payload
+//! is counted in telemetry while estimates keep coming.
+//!
+//! Needs `bash deploy/setup.sh` (model, ONNX Runtime, images) and the
+//! workspace binaries (`cargo build --workspace --bins`).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use e2e_tests::{workspace_binary, workspace_root};
+use opencv::prelude::*;
+use perception_server::fusion::composite::{
+    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
+};
+use sf_shared::config::ZenohSettings;
+use sf_shared::geometry::PinholeRig;
+use sf_shared::keys::RobotKeys;
+use sf_shared::wire::{
+    self, CameraSettings, RangeMethod, StereoFrame, StereoImages, TargetEstimate, Telemetry,
+    TrackState,
+};
+
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+const BACKGROUND: &str = "/usr/share/doc/opencv-doc/examples/data/building.jpg";
+
+fn missing_inputs() -> Vec<PathBuf> {
+    let root = workspace_root();
+    [
+        root.join("models/openpose-mobilenet-thin.onnx"),
+        root.join("models/onnxruntime.path"),
+        root.join("test-data/bus.jpg"),
+        PathBuf::from(BACKGROUND),
+    ]
+    .into_iter()
+    .filter(|p| !p.is_file())
+    .collect()
+}
+
+/// One simulated robot: its scene and where its target truly is.
+struct Robot {
+    id: &'static str,
+    target_z_m: f64,
+    target_bearing_rad: f64,
+    bound: f64,
+    jpegs: (Vec<u8>, Vec<u8>),
+}
+
+fn read(path: &Path) -> opencv::core::Mat {
+    let image = opencv::imgcodecs::imread(path, opencv::imgcodecs::IMREAD_COLOR).expect("imread");
+    assert!(image.cols() > 0, "{} did not decode", path.display());
+    image
+}
+
+fn robots() -> Vec<Robot> {
+    let photo = read(&workspace_root().join("test-data/bus.jpg"));
+    let cut = |(_, rect, height_m, bottom_m): (&str, [i32; 4], f64, f64)| {
+        PersonCrop::cut(&photo, rect, height_m, bottom_m).expect("crop")
+    };
+    let (target, other) = (cut(BUS_BEIGE_COAT), cut(BUS_BLACK_COAT));
+    let rig = PinholeRig::paper();
+    let scene = Scene::new(rig, 1.0, &read(Path::new(BACKGROUND))).expect("scene");
+    // Each robot sees its target (beige coat) and a bystander (black coat)
+    // farther away and off to the side, so the live enrolment's "largest,
+    // most central" choice is the target and identity has a real choice.
+    let render = |target_at: Placement, other_at: Placement| {
+        let (left, right) = scene
+            .render(&[(&target, target_at), (&other, other_at)])
+            .expect("render");
+        (
+            encode_jpeg(&left, 90).expect("jpeg"),
+            encode_jpeg(&right, 90).expect("jpeg"),
+        )
+    };
+    vec![
+        Robot {
+            id: "r-near",
+            target_z_m: 2.0,
+            target_bearing_rad: 0.05,
+            bound: 0.03,
+            jpegs: render(
+                Placement::at_bearing(&rig, 2.0, 0.05),
+                Placement::at_bearing(&rig, 4.0, -0.3),
+            ),
+        },
+        Robot {
+            id: "r-far",
+            target_z_m: 5.0,
+            target_bearing_rad: -0.04,
+            bound: 0.06,
+            jpegs: render(
+                Placement::at_bearing(&rig, 5.0, -0.04),
+                Placement::at_bearing(&rig, 6.5, 0.3),
+            ),
+        },
+    ]
+}
+
+fn frame(robot: &Robot, sequence: u64) -> StereoFrame {
+    let left_capture_ns = sf_shared::unix_time_ns();
+    StereoFrame {
+        robot_id: robot.id.to_string(),
+        sequence,
+        left_capture_ns,
+        // Unsynchronised webcams: the right one fires 12 ms later.
+        right_capture_ns: left_capture_ns + 12_000_000,
+        camera: CameraSettings {
+            width_px: 640,
+            height_px: 480,
+            frame_rate_hz: 5.0,
+            jpeg_quality: 90,
+            exposure: None,
+        },
+        images: StereoImages::Pair {
+            left_jpeg: robot.jpegs.0.clone(),
+            right_jpeg: robot.jpegs.1.clone(),
+        },
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_server_process_answers_two_robots_with_ranges_that_match_their_scenes() {
+    let missing = missing_inputs();
+    if !missing.is_empty() {
+        eprintln!("SKIP server_zenoh: missing {missing:?} (run `bash deploy/setup.sh`)");
+        return;
+    }
+    let server_bin = workspace_binary("perception-server");
+    assert!(
+        server_bin.is_file(),
+        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`; deploy/test.sh does)",
+        server_bin.display()
+    );
+    let robots = Arc::new(robots());
+
+    let dir = tempfile::tempdir().expect("temp dir");
+    let port = sf_shared::session::free_loopback_port().expect("free port");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let config_path = dir.path().join("server.toml");
+    std::fs::write(
+        &config_path,
+        format!(
+            "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
+        ),
+    )
+    .expect("write config");
+    let log_path = dir.path().join("server.log");
+    let log = std::fs::File::create(&log_path).expect("log file");
+    let _server = KillOnDrop(
+        Command::new(&server_bin)
+            .args(["run", "--config"])
+            .arg(&config_path)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("start perception-server"),
+    );
+    let server_log = || std::fs::read_to_string(&log_path).unwrap_or_default();
+
+    let session = sf_shared::session::open(&ZenohSettings::connecting(&endpoint))
+        .await
+        .expect("zenoh session");
+    let targets = session
+        .declare_subscriber("follow/*/target")
+        .await
+        .expect("target subscriber");
+    let telemetry = session
+        .declare_subscriber("follow/*/telemetry/perception-server")
+        .await
+        .expect("telemetry subscriber");
+
+    // The server declares its liveliness once the network has loaded.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let replies = session
+            .liveliness()
+            .get("follow/*/alive/perception-server")
+            .await
+            .expect("liveliness get");
+        let mut alive = 0;
+        while let Ok(reply) = replies.recv_async().await {
+            alive += usize::from(reply.result().is_ok());
+        }
+        if alive >= 2 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no liveliness from the server for both robots in 120 s; its log:\n{}",
+            server_log()
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+
+    // The robots: 5 Hz each, until the test ends.
+    let streaming = Arc::new(AtomicBool::new(true));
+    let publisher_session = session.clone();
+    let publisher_robots = robots.clone();
+    let publisher_flag = streaming.clone();
+    let publisher = tokio::spawn(async move {
+        let mut sequence = 0u64;
+        while publisher_flag.load(Ordering::Relaxed) {
+            sequence += 1;
+            for robot in publisher_robots.iter() {
+                let keys = RobotKeys::new(robot.id).expect("robot id");
+                let payload = wire::encode(&frame(robot, sequence));
+                let _ = publisher_session.put(keys.stereo(), payload).await;
+            }
+            if sequence == 15 {
+                // A corrupt payload: the server must count it and carry on.
+                let _ = publisher_session
+                    .put("follow/r-near/stereo", b"SFLW\x01\x00\x01garbage".to_vec())
+                    .await;
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    });
+
+    // Live enrolment of each robot's target from its current frame.
+    for robot in robots.iter() {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        loop {
+            let replies = session
+                .get(format!("follow/{}/enroll", robot.id))
+                .timeout(Duration::from_secs(60))
+                .await
+                .expect("enrol query");
+            let mut answer = None;
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result() {
+                    let text = sample.payload().try_to_string().expect("utf-8").to_string();
+                    answer = serde_json::from_str::<serde_json::Value>(&text).ok();
+                }
+            }
+            if let Some(answer) = &answer {
+                if answer["ok"] == serde_json::Value::Bool(true) {
+                    assert!(
+                        answer["saved_to"]
+                            .as_str()
+                            .is_some_and(|p| Path::new(p).is_file()),
+                        "{answer}"
+                    );
+                    break;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "enrolment of {} never succeeded (last answer {answer:?}); server log:\n{}",
+                robot.id,
+                server_log()
+            );
+            tokio::time::sleep(Duration::from_millis(300)).await;
+        }
+    }
+
+    // Estimates: wait for five tracked ones per robot, after the corrupt
+    // payload went out.
+    let mut tracked: BTreeMap<String, Vec<TargetEstimate>> = BTreeMap::new();
+    let mut states: BTreeMap<String, Vec<TrackState>> = BTreeMap::new();
+    let deadline = Instant::now() + Duration::from_secs(180);
+    while tracked.len() < 2 || tracked.values().any(|v| v.len() < 5) {
+        let remaining = deadline.saturating_duration_since(Instant::now());
+        assert!(
+            !remaining.is_zero(),
+            "not enough tracked estimates in 180 s: {states:?}; server log:\n{}",
+            server_log()
+        );
+        let Ok(Ok(sample)) = tokio::time::timeout(remaining, targets.recv_async()).await else {
+            continue;
+        };
+        let estimate: TargetEstimate =
+            wire::decode(&sample.payload().to_bytes()).expect("a valid TargetEstimate");
+        assert!(
+            sample.key_expr().as_str() == format!("follow/{}/target", estimate.robot_id),
+            "estimate for {} on {}",
+            estimate.robot_id,
+            sample.key_expr()
+        );
+        states
+            .entry(estimate.robot_id.clone())
+            .or_default()
+            .push(estimate.state);
+        if estimate.state == TrackState::Tracking && estimate.frame_sequence > 15 {
+            tracked
+                .entry(estimate.robot_id.clone())
+                .or_default()
+                .push(estimate);
+        }
+    }
+    streaming.store(false, Ordering::Relaxed);
+    let _ = publisher.await;
+
+    for robot in robots.iter() {
+        let estimates = &tracked[robot.id];
+        for e in estimates {
+            let error = (e.range_m - robot.target_z_m) / robot.target_z_m;
+            println!(
+                "{} frame {}: range {:.3} m (truth {:.1}, error {:+.2} %), bearing {:+.2} deg (truth {:+.2}), sigma {:.3} m, similarity {:.2}, total {:.0} ms",
+                robot.id,
+                e.frame_sequence,
+                e.range_m,
+                robot.target_z_m,
+                100.0 * error,
+                e.bearing_rad.to_degrees(),
+                robot.target_bearing_rad.to_degrees(),
+                e.sigma_range_m,
+                e.similarity,
+                e.timings.total_ms
+            );
+            assert!(
+                error.abs() < robot.bound,
+                "{}: range {:.3} m vs {} m is off by {:.2} % (bound {:.0} %)",
+                robot.id,
+                e.range_m,
+                robot.target_z_m,
+                100.0 * error,
+                100.0 * robot.bound
+            );
+            // The target, not the bystander (who is 0.3 rad to the other side).
+            assert!(
+                (e.bearing_rad - robot.target_bearing_rad).abs() < 0.05,
+                "{}: bearing {:.3} rad, target at {:.3}",
+                robot.id,
+                e.bearing_rad,
+                robot.target_bearing_rad
+            );
+            assert_eq!(e.range_method, RangeMethod::Keypoints);
+            assert!(e.sigma_range_m > 0.0 && e.sigma_range_m < 0.5);
+            assert!(e.timings.inference_ms > 0.0 && e.timings.total_ms >= e.timings.inference_ms);
+        }
+    }
+
+    // The corrupt payload is in r-near's telemetry.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let remaining = deadline.saturating_duration_since(Instant::now());
+        assert!(
+            !remaining.is_zero(),
+            "no telemetry counting the corrupt payload; server log:\n{}",
+            server_log()
+        );
+        let Ok(Ok(sample)) = tokio::time::timeout(remaining, telemetry.recv_async()).await else {
+            continue;
+        };
+        let t: Telemetry = wire::decode(&sample.payload().to_bytes()).expect("telemetry");
+        if t.robot_id == "r-near" && t.counters.get("payloads_corrupt").copied().unwrap_or(0) >= 1 {
+            assert!(t.counters.get("frames_processed").copied().unwrap_or(0) > 0);
+            assert!(t.gauges.contains_key("inference_ms"));
+            assert!(t.gauges.contains_key("skew_mean_abs_ms"));
+            assert!(
+                (t.gauges["skew_last_ms"] - 12.0).abs() < 1e-6,
+                "{:?}",
+                t.gauges
+            );
+            break;
+        }
+    }
+}

@@ -1,0 +1,142 @@
+//! The paper's Fig. 10 through the server's whole per-frame pipeline (JPEG,
+//! the real network on both views as one batch, clothes identification,
+//! skew correction, refinement, fusion, tracker): the target stands 3 m
+//! ahead; a second person *in the same clothes* walks across 1.5 m ahead,
+//! hiding the target. Identity cannot tell them apart, so position must:
+//! the estimate coasts while the target is hidden, the state says so, no
+//! tracked estimate ever jumps to the crossing person, and the track comes
+//! back to the target. Needs `bash deploy/setup.sh`.
+
+mod common_scene;
+
+use std::time::Instant;
+
+use perception_server::fusion::composite::Placement;
+use perception_server::fusion::FusionConfig;
+use perception_server::ident::IdentConfig;
+use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
+use perception_server::server::{Perception, RobotState};
+use perception_server::track::TrackConfig;
+use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages, TrackState};
+
+use common_scene::{crops, render_jpeg, scene};
+
+const FRAME_NS: u64 = 100_000_000; // 10 Hz
+
+fn frame(sequence: u64, jpegs: (Vec<u8>, Vec<u8>)) -> StereoFrame {
+    let left_capture_ns = 1_700_000_000_000_000_000 + sequence * FRAME_NS;
+    StereoFrame {
+        robot_id: "r1".into(),
+        sequence,
+        left_capture_ns,
+        right_capture_ns: left_capture_ns + 5_000_000,
+        camera: CameraSettings {
+            width_px: 640,
+            height_px: 480,
+            frame_rate_hz: 10.0,
+            jpeg_quality: 90,
+            exposure: None,
+        },
+        images: StereoImages::Pair {
+            left_jpeg: jpegs.0,
+            right_jpeg: jpegs.1,
+        },
+    }
+}
+
+#[test]
+fn a_look_alike_crossing_in_front_is_coasted_through_and_the_track_returns_to_the_target() {
+    if common_scene::skip("track_crossing") {
+        return;
+    }
+    let scene = scene();
+    let rig = scene.rig;
+    let (target, _) = crops();
+    let mut perception = Perception {
+        pose: PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
+        rig,
+        rectification: None,
+        fusion: FusionConfig::default(),
+        ident: IdentConfig::default(),
+    };
+    let mut robot = RobotState::new("r1", None, &TrackConfig::default());
+    let target_at = Placement::at_bearing(&rig, 3.0, 0.04);
+
+    // Enrol from the first frame, with the target alone in view.
+    let first = frame(0, render_jpeg(&scene, &[(&target, target_at)]));
+    let estimate = perception
+        .process(&mut robot, &first, Instant::now())
+        .expect("frame 0");
+    assert_eq!(estimate.state, TrackState::NoTemplate);
+    let reply = perception.enrol(&mut robot, None);
+    assert!(reply.ok, "{reply:?}");
+
+    // 5 frames alone, 17 with the crosser walking right to left at 1.5 m
+    // and 1.5 m/s, 5 alone again.
+    let crosser_x = |k: u64| 1.2 - 0.15 * k as f64;
+    let mut log = Vec::new();
+    for sequence in 1..=27u64 {
+        let crossing = (6..=22).contains(&sequence);
+        let jpegs = if crossing {
+            let k = sequence - 6;
+            let crosser_at = Placement {
+                x_m: crosser_x(k),
+                z_m: 1.5,
+            };
+            render_jpeg(&scene, &[(&target, target_at), (&target, crosser_at)])
+        } else {
+            render_jpeg(&scene, &[(&target, target_at)])
+        };
+        let estimate = perception
+            .process(&mut robot, &frame(sequence, jpegs), Instant::now())
+            .unwrap_or_else(|e| panic!("frame {sequence}: {e}"));
+        println!(
+            "frame {sequence:2} crossing={crossing:5} {:?} range {:.3} m bearing {:+.2} deg ambiguous={} method {:?}",
+            estimate.state,
+            estimate.range_m,
+            estimate.bearing_rad.to_degrees(),
+            estimate.ambiguous,
+            estimate.range_method
+        );
+        log.push((sequence, crossing, estimate));
+    }
+    println!("counters: {:?}", robot.counters);
+
+    // Acquired before the crossing.
+    let before: Vec<_> = log.iter().filter(|(s, _, _)| *s <= 5).collect();
+    assert!(
+        before
+            .iter()
+            .any(|(_, _, e)| e.state == TrackState::Tracking),
+        "never acquired before the crossing"
+    );
+    // Hidden for a while: the estimate coasts and says so.
+    let coasted: Vec<_> = log
+        .iter()
+        .filter(|(_, crossing, e)| *crossing && e.state == TrackState::Coasting)
+        .collect();
+    assert!(
+        !coasted.is_empty(),
+        "the track never coasted during the crossing"
+    );
+    // Whatever it reports, a tracked or coasted estimate stays on the target.
+    for (sequence, _, e) in &log {
+        if matches!(e.state, TrackState::Tracking | TrackState::Coasting) {
+            assert!(
+                (e.range_m - 3.0).abs() < 0.3,
+                "frame {sequence}: {:?} at {:.3} m: followed the crossing person",
+                e.state,
+                e.range_m
+            );
+        }
+    }
+    // And it comes back to the target.
+    let (_, _, last) = log.last().expect("frames");
+    assert_eq!(last.state, TrackState::Tracking);
+    assert!((last.range_m - 3.0).abs() / 3.0 < 0.03, "{}", last.range_m);
+    assert!(
+        (last.bearing_rad - 0.04).abs() < 0.03,
+        "{}",
+        last.bearing_rad
+    );
+}

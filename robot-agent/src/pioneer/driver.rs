@@ -630,8 +630,20 @@ impl Pioneer {
         err
     }
 
-    /// Opens the port and runs the whole session start.
+    /// Opens the port and runs the whole session start; on failure no
+    /// half-open connection is left behind.
     fn open_session(&mut self) -> Result<(), PioneerError> {
+        let result = self.start_session();
+        if result.is_err() {
+            if let Some(conn) = self.conn.take() {
+                self.decode_base = add_stats(self.decode_base, conn.decoder.stats());
+            }
+            self.status.link_up = false;
+        }
+        result
+    }
+
+    fn start_session(&mut self) -> Result<(), PioneerError> {
         if let Some(old) = self.conn.take() {
             self.decode_base = add_stats(self.decode_base, old.decoder.stats());
         }

@@ -230,3 +230,33 @@ async fn a_lost_serial_link_is_reported_and_retried_and_never_driven_blind() {
         "{summary:?}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stall_stops_the_commands_and_latches_until_restart() {
+    let rig = Rig::start("agent-stall", |_| {}).await;
+    let server = FakeServer::start(&rig, standing(9.0, 0.0), Duration::from_millis(150)).await;
+    follow_until_moving(&rig, 0.35).await;
+    rig.sim.handle().lock().faults.stall = true;
+    let stopped = rig
+        .wait_status(Duration::from_secs(5), |s| {
+            s.controller == ControllerState::SafetyStop
+                && (s.stall_left || s.stall_right)
+                && s.commanded.linear_m_per_s == 0.0
+        })
+        .await;
+    assert!(
+        stopped.is_some(),
+        "no stop on stall: {:?}",
+        rig.last_status()
+    );
+    rig.sim.handle().lock().faults.stall = false;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    assert_eq!(
+        speed_m_per_s(&rig.truth()),
+        0.0,
+        "the stall released itself"
+    );
+    follow_until_moving(&rig, 0.1).await;
+    server.kill().await;
+    rig.stop().await;
+}

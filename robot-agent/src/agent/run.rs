@@ -305,7 +305,6 @@ pub async fn run_agent(
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
-            biased;
             () = &mut shutdown => break,
             sample = commands.recv_async() => match sample {
                 Ok(sample) => state.on_command_sample(&sample),

@@ -141,7 +141,7 @@ fn asset_root() -> PathBuf {
 }
 
 fn open_source(
-    cfg: &AgentConfig,
+    cfg: &mut AgentConfig,
     args: &Args,
     sim: Option<&PtySim>,
 ) -> anyhow::Result<Option<Box<dyn StereoSource>>> {
@@ -155,6 +155,8 @@ fn open_source(
                 .as_deref()
                 .context("--camera sim needs --scenario FILE")?;
             let scenario = Scenario::load(path)?;
+            // The scene renders at the scenario's rate; pace and count drops at it.
+            cfg.camera.frame_rate_hz = 1.0 / scenario.frame_period_s();
             let world = World::load(scenario, &default_asset_dirs(&asset_root()))
                 .with_context(|| format!("loading the world of {}", path.display()))?;
             Ok(Some(Box::new(SimStereoSource::new(
@@ -225,7 +227,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     if let Err(err) = handle.wait_for_link(Duration::from_secs(10)).await {
         eprintln!("robot-agent: {err}; continuing, the driver keeps retrying");
     }
-    let source = open_source(&cfg, &args, sim.as_ref())?;
+    let source = open_source(&mut cfg, &args, sim.as_ref())?;
     let session = sf_shared::session::open(&cfg.zenoh)
         .await
         .context("opening the zenoh session")?;

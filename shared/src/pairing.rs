@@ -475,9 +475,7 @@ mod tests {
         let Outgoing::Halves { left, right } = &out else {
             panic!("60 kB pair was not split: {out:?}");
         };
-        assert!(
-            left.len() <= HALF_BATCH_BUDGET_BYTES && right.len() <= HALF_BATCH_BUDGET_BYTES
-        );
+        assert!(left.len() <= HALF_BATCH_BUDGET_BYTES && right.len() <= HALF_BATCH_BUDGET_BYTES);
         let frames = decode_all(&out);
         assert!(matches!(frames[0].images, StereoImages::Left(_)));
         assert!(matches!(frames[1].images, StereoImages::Right(_)));

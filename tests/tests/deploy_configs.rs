@@ -111,3 +111,119 @@ async fn robot_and_workstation_configs_connect_over_loopback() {
     }
     assert_eq!(received.as_deref(), Some(&b"hello"[..]));
 }
+
+fn secure(name: &str) -> zenoh::Config {
+    load(&format!("secure/{name}"))
+}
+
+#[test]
+fn the_secure_router_demands_client_certificates_and_denies_by_default() {
+    let router = secure("router.json5");
+    assert_eq!(json(&router, "mode"), serde_json::json!("router"));
+    assert_eq!(
+        json(&router, "listen/endpoints"),
+        serde_json::json!(["tls/0.0.0.0:7447"])
+    );
+    assert_eq!(
+        json(&router, "transport/link/tls/enable_mtls"),
+        serde_json::json!(true)
+    );
+    assert_eq!(
+        json(&router, "access_control/enabled"),
+        serde_json::json!(true)
+    );
+    assert_eq!(
+        json(&router, "access_control/default_permission"),
+        serde_json::json!("deny")
+    );
+    // Only the server may put targets, only operators commands.
+    let rules = json(&router, "access_control/rules");
+    let putters = |key: &str| -> Vec<String> {
+        rules
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter(|rule| {
+                rule["flows"] == serde_json::json!(["ingress"])
+                    && rule["messages"]
+                        .as_array()
+                        .is_some_and(|m| m.contains(&serde_json::json!("put")))
+                    && rule["key_exprs"]
+                        .as_array()
+                        .is_some_and(|k| k.contains(&serde_json::json!(key)))
+            })
+            .filter_map(|rule| rule["id"].as_str().map(str::to_string))
+            .collect()
+    };
+    assert_eq!(putters("follow/*/target"), ["server-publishes"]);
+    assert_eq!(putters("follow/*/cmd"), ["operator-commands"]);
+    assert!(
+        putters("follow/**").is_empty(),
+        "a rule lets someone put anything"
+    );
+}
+
+#[test]
+fn every_secure_client_dials_the_router_over_tls_with_its_own_certificate() {
+    for (name, cn) in [
+        ("robot.json5", "robot-agent"),
+        ("workstation.json5", "perception-server"),
+        ("operator.json5", "operator"),
+    ] {
+        let config = secure(name);
+        assert_eq!(json(&config, "mode"), serde_json::json!("client"), "{name}");
+        assert_eq!(
+            json(&config, "connect/endpoints"),
+            serde_json::json!(["tls/ROUTER_HOST:7447"]),
+            "{name}"
+        );
+        assert_eq!(
+            json(&config, "transport/link/tls/enable_mtls"),
+            serde_json::json!(true),
+            "{name}: without it zenoh never presents the certificate"
+        );
+        assert_eq!(
+            json(&config, "transport/link/tls/connect_certificate"),
+            serde_json::json!(format!("/etc/stereo-follow/tls/{cn}.pem")),
+            "{name}"
+        );
+        assert_eq!(
+            json(&config, "scouting/multicast/enabled"),
+            serde_json::json!(false),
+            "{name}"
+        );
+    }
+}
+
+#[test]
+fn systemd_units_restart_on_failure_read_an_environment_file_and_are_sandboxed() {
+    let dir = workspace_root().join("deploy/systemd");
+    for (unit, binary) in [
+        ("robot-agent.service", "robot-agent"),
+        ("perception-server.service", "perception-server"),
+        ("zenohd.service", "zenohd"),
+    ] {
+        let text = std::fs::read_to_string(dir.join(unit))
+            .unwrap_or_else(|e| panic!("read deploy/systemd/{unit}: {e}"));
+        let lines: Vec<&str> = text.lines().map(str::trim).collect();
+        for needed in [
+            "Restart=on-failure",
+            "NoNewPrivileges=yes",
+            "ProtectSystem=strict",
+        ] {
+            assert!(lines.contains(&needed), "{unit} lacks {needed}");
+        }
+        assert!(
+            lines.iter().any(|l| l.starts_with("EnvironmentFile=")),
+            "{unit} has no EnvironmentFile"
+        );
+        let exec = lines
+            .iter()
+            .find_map(|l| l.strip_prefix("ExecStart="))
+            .unwrap_or_else(|| panic!("{unit} has no ExecStart"));
+        assert!(
+            exec.starts_with(&format!("/usr/local/bin/{binary} ")),
+            "{unit}: {exec}"
+        );
+    }
+}

@@ -6,7 +6,13 @@
 //! - `record`: write every target estimate and robot status of one robot
 //!   seen on zenoh as JSON lines with their arrival time (the report's input);
 //! - `report`: turn a run's truth and recorded events into `report.json`,
-//!   `range.png`, `trajectory.png` and `summary.txt`.
+//!   `range.png`, `trajectory.png` and `summary.txt`;
+//! - `send`: send one operator command to a robot (start/stop following,
+//!   enrol, e-stop);
+//! - `run`: the real agent loop in simulation: a simulated Pioneer on a pty
+//!   behind the real serial driver, the scenario's cameras following its true
+//!   pose, the truth of every frame written to a file; `--lock-step` makes
+//!   each frame wait for the previous frame's estimate.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -16,9 +22,12 @@ use opencv::core::{Mat, Vector};
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
 use sf_shared::unix_time_ns;
-use sf_shared::wire::{self, RobotStatus, TargetEstimate};
+use sf_shared::wire::{self, Command, CommandAction, MessageKind, RobotStatus, TargetEstimate};
 
-use crate::report::build::{assemble, read_json_lines, write_outputs, Event, EventLine, TruthLine};
+use crate::report::build::{
+    assemble, read_json_lines, write_outputs, Event, EventLine, RecordedEstimate, RecordedStatus,
+    TruthLine,
+};
 use crate::report::DEFAULT_GOAL_M;
 use crate::scene::source::{frame_record, RobotTruth};
 use crate::scene::{default_asset_dirs, RobotPose, Scenario, World};
@@ -78,6 +87,49 @@ pub enum Action {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Send one operator command to a robot.
+    Send {
+        /// Robot id.
+        #[arg(long)]
+        robot: String,
+        /// Endpoint to connect to (repeatable).
+        #[arg(short = 'e', long = "connect")]
+        connect: Vec<String>,
+        /// What to ask for.
+        #[arg(value_enum)]
+        action: SendAction,
+        /// For `enroll`: the person index as `detect` numbers them.
+        #[arg(long)]
+        person: Option<u32>,
+    },
+    /// The agent in simulation: sim Pioneer, sim cameras, truth file.
+    Run {
+        /// Scenario file.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Agent config (TOML); defaults apply to every key it leaves out.
+        #[arg(short = 'c', long)]
+        config: Option<PathBuf>,
+        /// Robot id (overrides `robot_id`).
+        #[arg(long)]
+        robot_id: Option<String>,
+        /// Endpoint to connect to (repeatable).
+        #[arg(short = 'e', long = "connect")]
+        connect: Vec<String>,
+        /// Endpoint to listen on (repeatable).
+        #[arg(short = 'l', long = "listen")]
+        listen: Vec<String>,
+        /// Where to write the truth of every frame (JSON lines).
+        #[arg(long)]
+        truth: PathBuf,
+        /// Each frame waits for the previous frame's estimate (at most this
+        /// many seconds) instead of running on the wall clock.
+        #[arg(long, value_name = "TIMEOUT_S")]
+        lock_step: Option<f64>,
+        /// Send StartFollowing to itself once the perception server is up.
+        #[arg(long)]
+        follow: bool,
+    },
     /// Build a run's report from its truth and recorded events.
     Report {
         /// The run's scenario file.
@@ -101,6 +153,35 @@ pub enum Action {
     },
 }
 
+/// Operator commands `send` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SendAction {
+    /// Begin following the enrolled target.
+    Start,
+    /// Stop following.
+    Stop,
+    /// Enrol the target from the robot's current frame.
+    Enroll,
+    /// Stop at once and latch.
+    Estop,
+    /// Release a latched e-stop.
+    ClearEstop,
+}
+
+impl SendAction {
+    fn to_wire(self, person: Option<u32>) -> CommandAction {
+        match self {
+            SendAction::Start => CommandAction::StartFollowing,
+            SendAction::Stop => CommandAction::StopFollowing,
+            SendAction::Enroll => CommandAction::EnrollTarget {
+                person_index: person,
+            },
+            SendAction::Estop => CommandAction::EStop,
+            SendAction::ClearEstop => CommandAction::ClearEStop,
+        }
+    }
+}
+
 /// Runs the command.
 pub async fn run(args: Args) -> anyhow::Result<()> {
     match args.action {
@@ -120,6 +201,34 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             listen,
             out,
         } => record(&robot, connect, listen, &out).await,
+        Action::Send {
+            robot,
+            connect,
+            action,
+            person,
+        } => send(&robot, connect, action.to_wire(person)).await,
+        Action::Run {
+            scenario,
+            config,
+            robot_id,
+            connect,
+            listen,
+            truth,
+            lock_step,
+            follow,
+        } => {
+            sim_run(SimRunArgs {
+                scenario,
+                config,
+                robot_id,
+                connect,
+                listen,
+                truth,
+                lock_step,
+                follow,
+            })
+            .await
+        }
         Action::Report {
             scenario,
             truth,
@@ -278,11 +387,11 @@ async fn record(
             _ = &mut stop => break,
             sample = targets.recv_async() => {
                 let Ok(sample) = sample else { break };
-                wire::decode::<TargetEstimate>(&sample.payload().to_bytes()).map(Event::Estimate)
+                wire::decode::<TargetEstimate>(&sample.payload().to_bytes()).map(|e| Event::Estimate(RecordedEstimate::from(&e)))
             }
             sample = statuses.recv_async() => {
                 let Ok(sample) = sample else { break };
-                wire::decode::<RobotStatus>(&sample.payload().to_bytes()).map(Event::Status)
+                wire::decode::<RobotStatus>(&sample.payload().to_bytes()).map(|s| Event::Status(RecordedStatus::from(&s)))
             }
         };
         let recv_ns = unix_time_ns();
@@ -336,5 +445,209 @@ fn report(
     let log = assemble(&scenario, goal_m, &truth, &events, components);
     let report = write_outputs(out, &log)?;
     println!("{}", report.summary());
+    Ok(())
+}
+
+async fn send(robot: &str, connect: Vec<String>, action: CommandAction) -> anyhow::Result<()> {
+    let keys = RobotKeys::new(robot)?;
+    let settings = ZenohSettings {
+        connect,
+        ..ZenohSettings::default()
+    };
+    let session = sf_shared::session::open(&settings).await?;
+    let command = Command {
+        robot_id: robot.to_string(),
+        operator: "robot-agent scene send".into(),
+        issued_ns: unix_time_ns(),
+        action,
+    };
+    session
+        .put(keys.cmd(), wire::encode(&command))
+        .encoding(zenoh::bytes::Encoding::from(
+            MessageKind::Command.encoding(),
+        ))
+        .await
+        .map_err(|e| anyhow::anyhow!("publishing on {}: {e}", keys.cmd()))?;
+    // Let the sample leave before the session closes.
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+    eprintln!(
+        "robot-agent scene send: {:?} sent to {}",
+        command.action,
+        keys.cmd()
+    );
+    Ok(())
+}
+
+/// The options of `scene run`.
+#[derive(Debug)]
+struct SimRunArgs {
+    scenario: PathBuf,
+    config: Option<PathBuf>,
+    robot_id: Option<String>,
+    connect: Vec<String>,
+    listen: Vec<String>,
+    truth: PathBuf,
+    lock_step: Option<f64>,
+    follow: bool,
+}
+
+async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
+    use sf_shared::config::Validate as _;
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    use crate::agent::{run_agent, AgentConfig};
+    use crate::capture::StereoSource;
+    use crate::pioneer::{PioneerHandle, SerialOpener};
+    use crate::scene::{LockStepGate, Pacing, SimStereoSource};
+    use crate::sim::{PtySim, SimConfig};
+
+    let mut cfg: AgentConfig = match &args.config {
+        Some(path) => sf_shared::config::load_toml(path)?,
+        None => AgentConfig::default(),
+    };
+    if let Some(id) = &args.robot_id {
+        cfg.robot_id = id.clone();
+    }
+    if !args.connect.is_empty() {
+        cfg.zenoh.connect = args.connect.clone();
+    }
+    if !args.listen.is_empty() {
+        cfg.zenoh.listen = args.listen.clone();
+    }
+    let world = Arc::new(load_world(&args.scenario)?);
+    cfg.camera.frame_rate_hz = world.scenario().frame_rate_hz;
+    cfg.validate("")
+        .context("the configuration after command-line overrides")?;
+    let keys = cfg.keys()?;
+    let run_s = world.scenario().duration_s;
+
+    let sim = PtySim::spawn(SimConfig::default(), None)
+        .context("starting the simulated Pioneer on a pty")?;
+    cfg.pioneer.port = sim.slave_path().to_path_buf();
+    let handle = PioneerHandle::spawn(
+        Box::new(SerialOpener {
+            path: cfg.pioneer.port.clone(),
+        }),
+        &cfg.pioneer,
+    )
+    .with_context(|| {
+        format!(
+            "starting the Pioneer driver on {}",
+            cfg.pioneer.port.display()
+        )
+    })?;
+    handle
+        .wait_for_link(Duration::from_secs(10))
+        .await
+        .map_err(|e| anyhow::anyhow!("the simulated Pioneer did not answer: {e}"))?;
+
+    let session = sf_shared::session::open(&cfg.zenoh)
+        .await
+        .context("opening the zenoh session")?;
+    let (pacing, gate_feeder) = match args.lock_step {
+        Some(timeout_s) => {
+            anyhow::ensure!(
+                timeout_s > 0.0 && timeout_s.is_finite(),
+                "--lock-step needs a positive timeout, got {timeout_s}"
+            );
+            let gate = LockStepGate::new(Duration::from_secs_f64(timeout_s));
+            // Our own subscriber answers the gate: the agent loop is untouched.
+            let subscriber = session
+                .declare_subscriber(keys.target())
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.target()))?;
+            let feeder_gate = gate.clone();
+            let feeder = tokio::spawn(async move {
+                while let Ok(sample) = subscriber.recv_async().await {
+                    if let Ok(e) = wire::decode::<TargetEstimate>(&sample.payload().to_bytes()) {
+                        feeder_gate.answered(e.capture_ns);
+                    }
+                }
+            });
+            (Pacing::LockStep(gate), Some(feeder))
+        }
+        None => (Pacing::RealTime, None),
+    };
+    let source: Box<dyn StereoSource> = Box::new(
+        SimStereoSource::new(Arc::clone(&world), Box::new(sim.handle().clone()), pacing)
+            .with_truth_file(&args.truth)
+            .with_context(|| format!("creating {}", args.truth.display()))?,
+    );
+    if args.follow {
+        // Once the perception server answers with a template loaded, ask
+        // our own loop to follow (a local put reaches its own subscriber).
+        let subscriber = session
+            .declare_subscriber(keys.target())
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.target()))?;
+        let session = session.clone();
+        let keys = keys.clone();
+        let robot_id = cfg.robot_id.clone();
+        tokio::spawn(async move {
+            while let Ok(sample) = subscriber.recv_async().await {
+                let Ok(estimate) = wire::decode::<TargetEstimate>(&sample.payload().to_bytes())
+                else {
+                    continue;
+                };
+                if estimate.state == sf_shared::wire::TrackState::NoTemplate {
+                    continue;
+                }
+                let command = Command {
+                    robot_id,
+                    operator: "robot-agent scene run --follow".into(),
+                    issued_ns: unix_time_ns(),
+                    action: CommandAction::StartFollowing,
+                };
+                if let Err(err) = session
+                    .put(keys.cmd(), wire::encode(&command))
+                    .encoding(zenoh::bytes::Encoding::from(
+                        MessageKind::Command.encoding(),
+                    ))
+                    .await
+                {
+                    tracing::warn!("cannot send StartFollowing: {err}");
+                }
+                eprintln!(
+                    "robot-agent scene run: perception server answering; StartFollowing sent"
+                );
+                break;
+            }
+        });
+    }
+    eprintln!(
+        "robot-agent scene run: {} on a simulated Pioneer ({}), {:.0} s; truth in {}",
+        world.scenario().name,
+        sim.slave_path().display(),
+        run_s,
+        args.truth.display()
+    );
+    // The source ends the run: it returns end-of-input after the last frame
+    // and the agent stops; the timer is a backstop for lock-step stalls.
+    let backstop_s = match args.lock_step {
+        Some(timeout_s) => run_s + timeout_s * world.scenario().frame_count() as f64,
+        None => run_s + 5.0,
+    };
+    let summary = run_agent(
+        cfg,
+        session,
+        Box::new(handle),
+        Some(source),
+        tokio::time::sleep(Duration::from_secs_f64(backstop_s)),
+    )
+    .await?;
+    if let Some(feeder) = gate_feeder {
+        feeder.abort();
+    }
+    eprintln!(
+        "robot-agent scene run: stopped in {:?}; estimates used {}, refused {}",
+        summary.final_state,
+        summary.controller.estimates_accepted,
+        summary.controller.estimates_rejected,
+    );
+    drop(sim);
     Ok(())
 }

@@ -12,7 +12,7 @@ use std::io::BufRead as _;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use sf_shared::wire::{RangeMethod, RobotStatus, TargetEstimate, TrackState};
+use sf_shared::wire::{ControllerState, RangeMethod, RobotStatus, TargetEstimate, TrackState};
 
 use super::plot::{draw_range, draw_trajectory, write_png, PlotError};
 use super::{CommandRecord, EstimateRecord, FrameRecord, PersonInfo, Report, RunLog};
@@ -27,14 +27,79 @@ pub struct TruthLine {
     pub frame: FrameRecord,
 }
 
+/// A target estimate as recorded (non-finite numbers, which JSON cannot
+/// carry, become `None`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordedEstimate {
+    /// Capture time of the frame it answers, ns since the Unix epoch.
+    pub capture_ns: u64,
+    /// Tracker state.
+    pub state: TrackState,
+    /// Range along the optical axes, metres.
+    pub range_m: Option<f64>,
+    /// Bearing, radians, positive left.
+    pub bearing_rad: Option<f64>,
+    /// Similarity to the template.
+    pub similarity: Option<f64>,
+    /// Flagged ambiguous.
+    pub ambiguous: bool,
+    /// How the range was obtained.
+    pub range_method: RangeMethod,
+    /// Server receive to publish, milliseconds.
+    pub server_total_ms: Option<f64>,
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl From<&TargetEstimate> for RecordedEstimate {
+    fn from(e: &TargetEstimate) -> Self {
+        Self {
+            capture_ns: e.capture_ns,
+            state: e.state,
+            range_m: finite(e.range_m),
+            bearing_rad: finite(e.bearing_rad),
+            similarity: finite(e.similarity),
+            ambiguous: e.ambiguous,
+            range_method: e.range_method,
+            server_total_ms: finite(f64::from(e.timings.total_ms)),
+        }
+    }
+}
+
+/// A robot status as recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordedStatus {
+    /// When the status was assembled, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    /// Commanded forward speed, m/s.
+    pub commanded_m_per_s: Option<f64>,
+    /// Commanded turn rate, rad/s.
+    pub commanded_rad_per_s: Option<f64>,
+    /// Follow controller state.
+    pub controller: ControllerState,
+}
+
+impl From<&RobotStatus> for RecordedStatus {
+    fn from(s: &RobotStatus) -> Self {
+        Self {
+            stamp_ns: s.stamp_ns,
+            commanded_m_per_s: finite(s.commanded.linear_m_per_s),
+            commanded_rad_per_s: finite(s.commanded.angular_rad_per_s),
+            controller: s.controller,
+        }
+    }
+}
+
 /// What the recorder saw.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Event {
     /// A target estimate for this robot.
-    Estimate(TargetEstimate),
+    Estimate(RecordedEstimate),
     /// A robot status.
-    Status(RobotStatus),
+    Status(RecordedStatus),
 }
 
 /// One line of the events file.
@@ -141,14 +206,15 @@ pub fn assemble(
                 let Ok(i) = truth.binary_search_by_key(&e.capture_ns, |t| t.capture_ns) else {
                     continue; // not a frame of this run
                 };
+                let range_m = e.range_m.unwrap_or(f64::NAN);
                 estimates.push(EstimateRecord {
                     sequence: truth[i].frame.sequence,
                     measured: e.state == TrackState::Tracking
                         && e.range_method != RangeMethod::Predicted
-                        && e.range_m.is_finite()
-                        && e.range_m > 0.0,
-                    range_m: e.range_m,
-                    bearing_rad: e.bearing_rad,
+                        && range_m.is_finite()
+                        && range_m > 0.0,
+                    range_m,
+                    bearing_rad: e.bearing_rad.unwrap_or(0.0),
                     ambiguous: e.ambiguous,
                     latency_ms: Some(line.recv_ns.saturating_sub(e.capture_ns) as f64 / 1e6),
                 });
@@ -157,8 +223,8 @@ pub fn assemble(
                 if let Some(t_s) = t_at(s.stamp_ns) {
                     commands.push(CommandRecord {
                         t_s,
-                        speed_mps: s.commanded.linear_m_per_s,
-                        turn_rad_per_s: s.commanded.angular_rad_per_s,
+                        speed_mps: s.commanded_m_per_s.unwrap_or(0.0),
+                        turn_rad_per_s: s.commanded_rad_per_s.unwrap_or(0.0),
                     });
                 }
             }
@@ -206,7 +272,7 @@ pub fn write_outputs(dir: &Path, log: &RunLog) -> Result<Report, ReportError> {
 mod tests {
     use super::*;
     use crate::report::tests::synthetic_log;
-    use sf_shared::wire::{ControllerState, Pose2D, StageTimings, Twist2D};
+    use sf_shared::wire::{Pose2D, StageTimings, Twist2D};
 
     const SCENARIO: &str = r#"
 name = "synthetic"
@@ -279,24 +345,35 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
         let events = vec![
             EventLine {
                 recv_ns: truth[3].capture_ns + 300_000_000,
-                event: Event::Estimate(estimate(
+                event: Event::Estimate(RecordedEstimate::from(&estimate(
                     truth[3].capture_ns,
                     true_range + 0.2,
                     TrackState::Tracking,
-                )),
+                ))),
             },
             EventLine {
                 recv_ns: truth[4].capture_ns + 100_000_000,
-                event: Event::Estimate(estimate(truth[4].capture_ns, 9.0, TrackState::Coasting)),
+                event: Event::Estimate(RecordedEstimate::from(&estimate(
+                    truth[4].capture_ns,
+                    9.0,
+                    TrackState::Coasting,
+                ))),
             },
             // From another run: no such frame.
             EventLine {
                 recv_ns: t0,
-                event: Event::Estimate(estimate(t0 + 1, 2.0, TrackState::Tracking)),
+                event: Event::Estimate(RecordedEstimate::from(&estimate(
+                    t0 + 1,
+                    2.0,
+                    TrackState::Tracking,
+                ))),
             },
             EventLine {
                 recv_ns: truth[5].capture_ns + 250_000_000,
-                event: Event::Status(status(truth[5].capture_ns + 250_000_000, 0.4)),
+                event: Event::Status(RecordedStatus::from(&status(
+                    truth[5].capture_ns + 250_000_000,
+                    0.4,
+                ))),
             },
         ];
         let log = assemble(&scenario, 2.0, &truth, &events, vec!["test".into()]);
@@ -316,7 +393,26 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
         );
         let report = Report::from_log(&log);
         assert!((report.range_error_rmse_m.expect("one") - 0.2).abs() < 1e-9);
-        assert!((report.detected_fraction - 1.0 / 20.0).abs() < 1e-9);
+        // Two frames processed, one of them measured.
+        assert!((report.detected_fraction - 0.5).abs() < 1e-9);
+        assert!((report.processed_fraction - 2.0 / 20.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn non_finite_numbers_survive_the_events_file() {
+        let mut e = estimate(5, f64::NAN, TrackState::Lost);
+        e.bearing_rad = f64::INFINITY;
+        let line = EventLine {
+            recv_ns: 6,
+            event: Event::Estimate(RecordedEstimate::from(&e)),
+        };
+        let text = serde_json::to_string(&line).expect("json");
+        let back: EventLine = serde_json::from_str(&text).expect("parse back");
+        assert_eq!(back, line);
+        let Event::Estimate(r) = back.event else {
+            panic!("an estimate")
+        };
+        assert_eq!((r.range_m, r.bearing_rad), (None, None));
     }
 
     #[test]
@@ -360,6 +456,7 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
             "frames",
             "estimates",
             "detected_fraction",
+            "processed_fraction",
             "follow_distance_mean_m",
             "follow_distance_rmse_m",
             "range_error_rmse_m",

@@ -136,8 +136,12 @@ pub struct Report {
     pub frames: usize,
     /// Estimates received.
     pub estimates: usize,
-    /// Fraction of frames with a measured target estimate.
+    /// Fraction of the frames the server processed (answered) in which it
+    /// measured the target.
     pub detected_fraction: f64,
+    /// Fraction of the captured frames the server processed (it skips to
+    /// the newest frame when it is busy).
+    pub processed_fraction: f64,
     /// Mean true robot-target distance while the target walks, metres.
     pub follow_distance_mean_m: Option<f64>,
     /// RMS of (true distance - goal) while the target walks, metres.
@@ -224,6 +228,22 @@ impl RunLog {
         }
     }
 
+    /// Per frame: `Some(measured)` when an estimate answered it, `None`
+    /// when the server never processed it.
+    pub fn verdict_by_frame(&self) -> Vec<Option<bool>> {
+        let mut by_frame: Vec<Option<bool>> = vec![None; self.frames.len()];
+        for estimate in &self.estimates {
+            if let Some(i) = self
+                .frames
+                .iter()
+                .position(|f| f.sequence == estimate.sequence)
+            {
+                by_frame[i] = Some(by_frame[i].unwrap_or(false) || estimate.measured);
+            }
+        }
+        by_frame
+    }
+
     /// Per frame: the measured estimate for it, if any.
     pub fn measured_by_frame(&self) -> Vec<Option<&EstimateRecord>> {
         let mut by_frame: Vec<Option<&EstimateRecord>> = vec![None; self.frames.len()];
@@ -257,6 +277,7 @@ impl Report {
             .collect();
         let by_frame = log.measured_by_frame();
         let measured_frames = by_frame.iter().filter(|e| e.is_some()).count();
+        let processed_frames = log.verdict_by_frame().iter().flatten().count();
 
         // Who each measured estimate points at, in frame order.
         let mut attributed: Vec<Option<usize>> = Vec::new();
@@ -304,10 +325,15 @@ impl Report {
             duration_s,
             frames: log.frames.len(),
             estimates: log.estimates.len(),
-            detected_fraction: if log.frames.is_empty() {
+            detected_fraction: if processed_frames == 0 {
                 0.0
             } else {
-                measured_frames as f64 / log.frames.len() as f64
+                measured_frames as f64 / processed_frames as f64
+            },
+            processed_fraction: if log.frames.is_empty() {
+                0.0
+            } else {
+                processed_frames as f64 / log.frames.len() as f64
             },
             follow_distance_mean_m: mean(walking.iter().copied()),
             follow_distance_rmse_m: rms(walking.iter().map(|d| d - goal_m)),
@@ -353,7 +379,8 @@ impl Report {
     pub fn summary(&self) -> String {
         let m = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.2} m"));
         format!(
-            "scenario {}: {:.1} s, {} frames, {} estimates, target measured in {:.0} % of frames\n\
+            "scenario {}: {:.1} s, {} frames, {} estimates ({:.0} % of frames processed), \
+             target measured in {:.0} % of processed frames\n\
              follow distance while walking: mean {}, rmse vs goal {}; min {}; final {}{}\n\
              range error rmse {}; id switches {}; wrong target {:.1} s; look-alike longest {:.1} s; \
              ambiguous {:.0} %\n\
@@ -362,6 +389,7 @@ impl Report {
             self.duration_s,
             self.frames,
             self.estimates,
+            100.0 * self.processed_fraction,
             100.0 * self.detected_fraction,
             m(self.follow_distance_mean_m),
             m(self.follow_distance_rmse_m),

@@ -127,15 +127,27 @@ fn nice_step(span: f64, ticks: f64) -> f64 {
         .unwrap_or(10.0 * mag)
 }
 
-/// Frames in which the target was not measured, as `(t0, t1)` spans.
+/// Spans in which the target was not measured, as `(t0, t1)`: from each
+/// processed frame without a measurement to the next processed frame.
+/// Frames the server never processed (it takes the newest frame when it is
+/// busy) carry no verdict and extend the span they fall in.
 pub fn undetected_spans(log: &RunLog) -> Vec<(f64, f64)> {
-    let measured = log.measured_by_frame();
+    let mut processed: Vec<(f64, bool)> = Vec::new();
+    for (frame, verdict) in log.frames.iter().zip(log.verdict_by_frame()) {
+        if let Some(measured) = verdict {
+            processed.push((frame.t_s, measured));
+        }
+    }
+    let end_s = log
+        .frames
+        .last()
+        .map_or(0.0, |f| f.t_s + log.frame_period_s);
     let mut spans: Vec<(f64, f64)> = Vec::new();
-    for (frame, estimate) in log.frames.iter().zip(&measured) {
-        if estimate.is_some() {
+    for (i, &(t0, measured)) in processed.iter().enumerate() {
+        if measured {
             continue;
         }
-        let (t0, t1) = (frame.t_s, frame.t_s + log.frame_period_s);
+        let t1 = processed.get(i + 1).map_or(end_s, |next| next.0);
         match spans.last_mut() {
             Some(last) if (last.1 - t0).abs() < 1e-6 => last.1 = t1,
             _ => spans.push((t0, t1)),
@@ -301,6 +313,7 @@ pub fn draw_range(log: &RunLog) -> Result<Mat, PlotError> {
     let speed: Vec<Point> = log
         .commands
         .iter()
+        .filter(|c| c.t_s >= 0.0 && c.t_s <= t_end)
         .map(|c| Point::new(tx.px(c.t_s), vy.px(c.speed_mps.max(0.0))))
         .collect();
     polyline(&mut img, &speed, ORANGE, 1)?;
@@ -334,7 +347,15 @@ pub fn draw_range(log: &RunLog) -> Result<Mat, PlotError> {
         ("estimated", GREEN),
         ("commanded speed (m/s, right)", ORANGE),
         ("goal", GREY),
-        ("target not measured", RED),
+        (
+            "target not measured",
+            Scalar::new(
+                f64::from(SHADE_BGR[0]),
+                f64::from(SHADE_BGR[1]),
+                f64::from(SHADE_BGR[2]),
+                0.0,
+            ),
+        ),
     ];
     let mut lx = ml;
     for (label, colour) in legend {
@@ -538,6 +559,22 @@ mod tests {
         assert!(spans
             .iter()
             .any(|(a, b)| (a - 0.3).abs() < 1e-6 && (b - 0.4).abs() < 1e-6));
+    }
+
+    #[test]
+    fn frames_the_server_skipped_are_not_counted_as_misses() {
+        let mut log = synthetic_log();
+        // Only every fifth frame processed; frames 20 and 25 without the target.
+        log.estimates.retain(|e| e.sequence % 5 == 0);
+        for e in &mut log.estimates {
+            e.measured = !(e.sequence == 20 || e.sequence == 25);
+        }
+        let spans = undetected_spans(&log);
+        assert_eq!(spans.len(), 1, "{spans:?}");
+        assert!((spans[0].0 - 2.0).abs() < 1e-6 && (spans[0].1 - 3.0).abs() < 1e-6);
+        let report = crate::report::Report::from_log(&log);
+        assert!((report.processed_fraction - 0.2).abs() < 1e-9);
+        assert!((report.detected_fraction - 28.0 / 30.0).abs() < 1e-9);
     }
 
     #[test]

@@ -215,8 +215,9 @@ impl SimStereoSource {
         match &self.pacing {
             Pacing::RealTime => {
                 let start = *self.start.get_or_insert_with(Instant::now);
-                // A consumer that falls behind misses frames, as with webcams.
-                let due = (start.elapsed().as_secs_f64() / period_s).ceil() as u64;
+                // A consumer that falls behind misses frames, as with webcams
+                // (the newest frame whose time has come is the one taken).
+                let due = (start.elapsed().as_secs_f64() / period_s).floor() as u64;
                 let frame = self.next_frame.max(due);
                 let at = start + Duration::from_secs_f64(frame as f64 * period_s);
                 if let Some(wait) = at.checked_duration_since(Instant::now()) {

@@ -1,0 +1,130 @@
+#!/usr/bin/env bash
+# The main job: a complete follow run in simulation on this machine, no
+# robot attached, and its report under out/<run>/.
+#
+#   bash deploy/demo.sh [SCENARIO] [--lock-step]
+#
+# SCENARIO is a name from deploy/scenarios/ (default straight-stop-restart)
+# or a path to a scenario TOML. What runs, all of it real code over real
+# zenoh on loopback:
+#   - perception-server run: OpenPose mobilenet_thin via ONNX Runtime on
+#     both images, clothes-colour identification against a template enrolled
+#     from the first frame, stereo fusion, tracking; publishes TargetEstimate;
+#   - robot-agent scene run: the real agent loop (follow controller, capture
+#     thread, JPEG streaming over zenoh) driving a simulated Pioneer 3-AT
+#     through the real ARCOS serial driver over a pseudo-terminal, with the
+#     simulated stereo cameras rendering real photographed people from the
+#     robot's true pose (robot-agent/src/scene, docs/simulation.md);
+#   - robot-agent scene record: every estimate and robot status, as JSON lines;
+#   - robot-agent scene report: report.json, range.png (distance vs time with
+#     undetected spans shaded, as the paper's Fig. 11, plus commanded speed),
+#     trajectory.png (top view) and summary.txt.
+# --lock-step makes every frame wait for its estimate (slower than real
+# time on a small CPU, but the server sees every frame).
+set -Eeuo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+[[ -x $HOME/.cargo/bin/cargo ]] && export PATH="$HOME/.cargo/bin:$PATH"
+
+SCENARIO_ARG=straight-stop-restart
+LOCK_STEP=()
+for arg in "$@"; do
+    case "$arg" in
+    --lock-step) LOCK_STEP=(--lock-step 10) ;;
+    -h | --help)
+        sed -n '2,22p' "$0"
+        exit 0
+        ;;
+    *) SCENARIO_ARG="$arg" ;;
+    esac
+done
+if [[ -f $SCENARIO_ARG ]]; then
+    SCENARIO="$(cd "$(dirname "$SCENARIO_ARG")" && pwd)/$(basename "$SCENARIO_ARG")"
+else
+    SCENARIO="$ROOT/deploy/scenarios/$SCENARIO_ARG.toml"
+fi
+fail() {
+    echo "demo: FAILED: $*" >&2
+    exit 1
+}
+[[ -f $SCENARIO ]] || fail "no scenario $SCENARIO_ARG (the shipped ones: $(cd deploy/scenarios && ls *.toml | sed 's/\.toml//' | tr '\n' ' '))"
+NAME="$(basename "${SCENARIO%.toml}")"
+RUN="$NAME-$(date -u +%Y%m%dT%H%M%SZ)"
+OUT="$ROOT/out/$RUN"
+mkdir -p "$OUT/templates"
+ROBOT=demo
+
+PIDS=()
+cleanup() {
+    for pid in "${PIDS[@]}"; do kill "$pid" 2>/dev/null || true; done
+}
+trap cleanup EXIT
+
+echo "demo: building (the dev profile the tests use; see $OUT/build.log)"
+cargo build --workspace --bins >"$OUT/build.log" 2>&1 || fail "cargo build; see $OUT/build.log"
+BIN="$ROOT/target/debug"
+[[ -f $ROOT/models/openpose-mobilenet-thin.onnx ]] || fail "models/openpose-mobilenet-thin.onnx missing: run bash deploy/setup.sh"
+
+"$BIN/robot-agent" scene check "$SCENARIO" || fail "scenario $SCENARIO does not load"
+
+echo "demo: [1/4] enrolling the target from the robot's first view"
+"$BIN/robot-agent" scene render "$SCENARIO" --at-s 0 --x-m 0 --out "$OUT/first-frame" >"$OUT/first-frame.log" ||
+    fail "scene render; see $OUT/first-frame.log"
+"$BIN/perception-server" enroll --image "$OUT/first-frame/left.png" --out "$OUT/templates/$ROBOT.json" \
+    >"$OUT/enroll.log" 2>&1 || fail "perception-server enroll; see $OUT/enroll.log"
+echo "demo:   $(tail -n 1 "$OUT/enroll.log")"
+
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+ENDPOINT="tcp/127.0.0.1:$(free_port)"
+# The recorder listens too: zenoh peers that do not listen only hear the
+# peer they connect to, and the recorder must hear both nodes.
+RECORDER_ENDPOINT="tcp/127.0.0.1:$(free_port)"
+cat >"$OUT/server.toml" <<EOF
+[server]
+robots = ["$ROBOT"]
+template_dir = "templates"
+EOF
+
+# On a small CPU-only machine the network answers about once a second,
+# 0.6-1.2 s after capture: the agent must wait that long for an estimate
+# before it calls the target stale (the defaults suit a GPU server).
+cat >"$OUT/agent.toml" <<EOF
+[follow]
+estimate_timeout_s = 2.5
+estimate_slowdown_after_s = 1.5
+max_estimate_latency_s = 2.0
+EOF
+
+echo "demo: [2/4] perception server on $ENDPOINT"
+"$BIN/perception-server" run --config "$OUT/server.toml" --listen "$ENDPOINT" >"$OUT/server.log" 2>&1 &
+SERVER=$!
+PIDS+=("$SERVER")
+"$BIN/robot-agent" scene record --robot "$ROBOT" --connect "$ENDPOINT" --listen "$RECORDER_ENDPOINT" \
+    --out "$OUT/events.jsonl" \
+    2>"$OUT/record.log" &
+RECORDER=$!
+PIDS+=("$RECORDER")
+for _ in $(seq 100); do grep -q subscribed "$OUT/record.log" 2>/dev/null && break; sleep 0.1; done
+kill -0 "$SERVER" 2>/dev/null || fail "perception-server exited; see $OUT/server.log"
+
+echo "demo: [3/4] agent + simulated Pioneer + simulated cameras: scenario $NAME ${LOCK_STEP[*]:-(real time)}"
+RUST_LOG=warn,robot_agent=info "$BIN/robot-agent" scene run --scenario "$SCENARIO" --robot-id "$ROBOT" \
+    --config "$OUT/agent.toml" \
+    --connect "$ENDPOINT" --connect "$RECORDER_ENDPOINT" \
+    --truth "$OUT/truth.jsonl" --follow "${LOCK_STEP[@]}" >"$OUT/agent.log" 2>&1 ||
+    fail "robot-agent scene run; see $OUT/agent.log"
+echo "demo:   $(tail -n 1 "$OUT/agent.log")"
+kill -INT "$RECORDER" 2>/dev/null || true
+wait "$RECORDER" 2>/dev/null || true
+kill -INT "$SERVER" 2>/dev/null || true
+wait "$SERVER" 2>/dev/null || true
+
+echo "demo: [4/4] report"
+"$BIN/robot-agent" scene report --scenario "$SCENARIO" --truth "$OUT/truth.jsonl" --events "$OUT/events.jsonl" \
+    --component "perception-server run (OpenPose mobilenet_thin, ONNX Runtime CPU)" \
+    --component "robot-agent follow loop + ARCOS driver over a pty to the simulated Pioneer 3-AT" \
+    --component "zenoh on loopback" \
+    --component "simulated stereo cameras (real photos, exact pinhole geometry)" \
+    --out "$OUT" | sed 's/^/demo:   /' || fail "scene report"
+echo "demo: done; $OUT/{report.json,range.png,trajectory.png,summary.txt}"

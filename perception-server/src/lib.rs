@@ -4,6 +4,7 @@
 pub mod calib;
 pub mod commands;
 pub mod detect;
+pub mod fastpath;
 pub mod fusion;
 pub mod ident;
 pub mod pose;

@@ -276,6 +276,65 @@ impl<M: JsonView> StreamPublisher<M> {
     }
 }
 
+/// The perception server's annotated preview: JPEGs on `follow/<robot>/preview`
+/// with the encoding `image/jpeg`, so any tap can save or show them, at a low
+/// rate set by the caller (every frame would cost the link as much as the
+/// stereo stream itself).
+#[derive(Debug)]
+pub struct PreviewPublisher {
+    publisher: Publisher<'static>,
+    gate: MirrorGate,
+    key: String,
+}
+
+impl PreviewPublisher {
+    /// Declares the preview of `robot`, sending at most one image per `interval`.
+    pub async fn declare(
+        session: &Session,
+        robot: &RobotKeys,
+        interval: Duration,
+    ) -> Result<Self, PublishError> {
+        let key = robot.preview();
+        let publisher = session
+            .declare_publisher(key.clone())
+            .encoding(Encoding::IMAGE_JPEG)
+            .priority(Priority::DataLow)
+            .congestion_control(CongestionControl::Drop)
+            .await
+            .map_err(|e| PublishError::Declare {
+                what: "publisher",
+                key: key.clone(),
+                detail: e.to_string(),
+            })?;
+        Ok(Self {
+            publisher,
+            gate: MirrorGate::new(MirrorRate::AtMostEvery(interval)),
+            key,
+        })
+    }
+
+    /// Whether an image made now would be sent: ask before spending time
+    /// drawing and encoding it.
+    pub fn due(&self, now: Instant) -> bool {
+        self.gate.clone().admit(now)
+    }
+
+    /// Sends `jpeg` if the interval has passed since the last one; `true` if sent.
+    pub async fn offer(&mut self, jpeg: Vec<u8>) -> Result<bool, PublishError> {
+        if !self.gate.admit(Instant::now()) {
+            return Ok(false);
+        }
+        self.publisher
+            .put(jpeg)
+            .await
+            .map_err(|e| PublishError::Put {
+                key: self.key.clone(),
+                detail: e.to_string(),
+            })?;
+        Ok(true)
+    }
+}
+
 /// One step less urgent than `priority` (the mirror never competes with its stream).
 fn lower(priority: Priority) -> Priority {
     match priority {
@@ -362,6 +421,49 @@ mod tests {
         ] {
             assert_eq!(StreamOptions::for_kind(kind).mirror, MirrorRate::Every);
         }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn previews_arrive_as_image_jpeg_at_most_once_per_interval() {
+        let port = crate::session::free_loopback_port().unwrap();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let a = crate::session::open(&crate::config::ZenohSettings::listening(&endpoint))
+            .await
+            .unwrap();
+        let b = crate::session::open(&crate::config::ZenohSettings::connecting(&endpoint))
+            .await
+            .unwrap();
+        let robot = RobotKeys::new("pv").unwrap();
+        let subscriber = b.declare_subscriber(robot.preview()).await.unwrap();
+        let mut preview = PreviewPublisher::declare(&a, &robot, Duration::from_secs(3600))
+            .await
+            .unwrap();
+        // The subscription reaches the publisher a moment after it is declared.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !preview
+            .publisher
+            .matching_status()
+            .await
+            .unwrap()
+            .matching()
+        {
+            assert!(Instant::now() < deadline, "subscriber never matched");
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        assert!(preview.due(Instant::now()));
+        assert!(preview.offer(vec![0xFF, 0xD8, 1]).await.unwrap());
+        // The hour has not passed: refused without sending.
+        assert!(!preview.due(Instant::now()));
+        assert!(!preview.offer(vec![0xFF, 0xD8, 2]).await.unwrap());
+        let sample = tokio::time::timeout(Duration::from_secs(10), subscriber.recv_async())
+            .await
+            .expect("no preview within 10 s")
+            .unwrap();
+        assert_eq!(sample.encoding(), &Encoding::IMAGE_JPEG);
+        assert_eq!(sample.payload().to_bytes().as_ref(), &[0xFF, 0xD8, 1]);
+        assert!(subscriber.try_recv().unwrap().is_none());
+        a.close().await.unwrap();
+        b.close().await.unwrap();
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -22,9 +22,17 @@ fn to_bgr_size(image: Mat, size: Size) -> Result<Mat, CaptureError> {
     if image.size().map_err(cv("size"))? == size {
         return Ok(image);
     }
+    // INTER_AREA only pays for itself when shrinking by 2 or more; for the
+    // usual small rescale (768x576 to 640x480) it costs ~3 ms per image on
+    // the bench machine against <1 ms for bilinear (benches/capture.rs).
+    let shrink = f64::from(size.width) / f64::from(image.cols().max(1));
+    let interpolation = if shrink <= 0.5 {
+        imgproc::INTER_AREA
+    } else {
+        imgproc::INTER_LINEAR
+    };
     let mut resized = Mat::default();
-    imgproc::resize(&image, &mut resized, size, 0.0, 0.0, imgproc::INTER_AREA)
-        .map_err(cv("resize"))?;
+    imgproc::resize(&image, &mut resized, size, 0.0, 0.0, interpolation).map_err(cv("resize"))?;
     Ok(resized)
 }
 

@@ -10,6 +10,7 @@
 //! ```text
 //! cargo bench -p perception-server --bench pose            # 20 iterations
 //! cargo bench -p perception-server --bench pose -- 50      # iterations
+//! cargo bench -p perception-server --bench pose -- --no-reference
 //! ```
 //!
 //! Numbers are medians over the iterations; `ratio` is reference / ours
@@ -240,10 +241,10 @@ fn row(stage: &str, ours: Option<f64>, reference: Option<f64>) {
 }
 
 fn main() -> Result<()> {
-    let iterations: usize = std::env::args()
-        .skip(1)
-        .find_map(|a| a.parse().ok())
-        .unwrap_or(20);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let iterations: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(20);
+    // `--no-reference`: only ours (quick iterations while optimising).
+    let with_reference = !args.iter().any(|a| a == "--no-reference");
     let sources: Vec<(String, String)> = IMAGES
         .iter()
         .map(|(name, source)| Ok((name.to_string(), resolve(source)?)))
@@ -258,7 +259,12 @@ fn main() -> Result<()> {
         .iter()
         .map(|image| bench_ours(image, iterations))
         .collect::<Result<_>>()?;
-    let reference = match run_reference(&sources, iterations) {
+    let attempt = if with_reference {
+        run_reference(&sources, iterations)
+    } else {
+        Err(anyhow::anyhow!("--no-reference given"))
+    };
+    let reference = match attempt {
         Ok(json) => Some(json),
         Err(err) => {
             println!();

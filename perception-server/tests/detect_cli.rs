@@ -146,3 +146,47 @@ fn a_wrong_model_fails_in_one_line() {
         "/nonexistent/m.onnx",
     );
 }
+
+#[test]
+fn the_cmu_decoder_is_selectable_and_finds_the_same_people() {
+    let image = path_str("basketball1.png");
+    let people = |decode: &str| {
+        let output = detect(&["--json", "--decode", decode, &image]);
+        assert!(
+            output.status.success(),
+            "{decode}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        let json: serde_json::Value = serde_json::from_slice(&output.stdout).expect("json");
+        json["people"].as_array().expect("people").clone()
+    };
+    let tf_pose = people("tf-pose");
+    let cmu = people("cmu");
+    assert!(!cmu.is_empty());
+    // The man on the left is the best-found person in both modes, within a
+    // few pixels: CMU mode refines peaks to sub-pixel centroids.
+    let best = |people: &[serde_json::Value]| {
+        people
+            .iter()
+            .max_by_key(|p| {
+                p["keypoints"]
+                    .as_array()
+                    .map_or(0, |k| k.iter().filter(|k| !k.is_null()).count())
+            })
+            .map(|p| p["bbox"].clone())
+            .expect("someone")
+    };
+    let (a, b) = (best(&tf_pose), best(&cmu));
+    for i in 0..4 {
+        let (x, y) = (a[i].as_f64().unwrap_or(0.0), b[i].as_f64().unwrap_or(-1e9));
+        assert!((x - y).abs() < 12.0, "bbox {a} vs {b}");
+    }
+}
+
+#[test]
+fn an_unknown_decoder_preset_is_refused() {
+    let output = detect(&["--decode", "fastest", &path_str("messi5.jpg")]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("fastest"), "{stderr}");
+}

@@ -174,8 +174,13 @@ pub fn models_dirs() -> Vec<PathBuf> {
     }
     let workspace = Path::new(env!("CARGO_MANIFEST_DIR"));
     dirs.push(workspace.parent().unwrap_or(workspace).join("models"));
-    dirs.dedup();
-    dirs
+    let mut unique: Vec<PathBuf> = Vec::with_capacity(dirs.len());
+    for dir in dirs {
+        if !unique.contains(&dir) {
+            unique.push(dir);
+        }
+    }
+    unique
 }
 
 /// Finds the ONNX Runtime library: `explicit` (from config), then the

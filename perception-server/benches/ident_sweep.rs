@@ -23,15 +23,18 @@
 //! - decision: all people of all scenes under one change are the
 //!   candidates; the outcome is correct, wrong (a confident match to
 //!   someone else), ambiguous (with or without the target) or missed;
-//! - look-alikes: the target's own pixels with the hue shifted by 4, 8 or
-//!   16 degrees, and the target in shade (gain 0.85), added as an extra
-//!   candidate: ambiguous or correct are right, a confident match to the
-//!   copy is wrong.
+//! - look-alikes: the target's own pixels with the hue shifted by 2, 4, 8 or
+//!   16 degrees, and the target in shade or brighter light (gain 0.85,
+//!   1.15), in the person's box only, added as an extra candidate:
+//!   ambiguous or correct are right, a confident match to the copy is wrong;
+//! - reframed: the genuine trials again on a crop of half the width around
+//!   the person, so whole-image statistics change as when the robot moves.
 //!
 //! The threshold of each row is the one that maximises TAR - FAR over the
-//! genuine and impostor trials (reported with it); the margin is the
-//! configured 0.08. Caveat: genuine trials share the template's pose and
-//! background, so they measure robustness to lighting, not re-identification
+//! genuine and impostor trials (reported with it); the margin and the
+//! look-alike similarity are the configured ones (`margin=X` overrides the
+//! margin). Caveat: genuine trials share the template's pose, so they
+//! measure robustness to lighting and framing, not re-identification
 //! across views.
 
 // Trials index several parallel tables ([scene][change][person]) at once.
@@ -374,6 +377,21 @@ fn decide_like_identify(
     )
 }
 
+/// The image with `change` applied to the person's box (grown by 20% in
+/// width, 10% in height) only.
+fn lookalike(image: &Mat, person: &Person, change: Change) -> Result<Mat> {
+    let Some([x, y, w, h]) = person.bbox() else {
+        return Ok(image.clone());
+    };
+    let rect = opencv::core::Rect::new(
+        (x - 0.2 * w) as i32,
+        (y - 0.1 * h) as i32,
+        (1.4 * w) as i32,
+        (1.2 * h) as i32,
+    );
+    Ok(change.apply_in(image, rect)?)
+}
+
 fn main() -> Result<()> {
     let model = workspace_root().join("models/openpose-mobilenet-thin.onnx");
     if !model.is_file() {
@@ -401,7 +419,10 @@ fn main() -> Result<()> {
     changes.extend(Change::lighting_sweep());
     let lighting_count = changes.len();
     // Look-alike copies: hue shifts, then shade.
+    // Applied to the person's box only, so the surroundings stay.
     let lookalike_changes = [
+        Change::HueShift(1),
+        Change::HueShift(-1),
         Change::HueShift(2),
         Change::HueShift(-2),
         Change::HueShift(4),
@@ -409,8 +430,8 @@ fn main() -> Result<()> {
         Change::HueShift(8),
         Change::HueShift(-8),
         Change::Gain(0.85),
+        Change::Gain(1.15),
     ];
-    changes.extend(lookalike_changes);
 
     let mut pipeline =
         PosePipeline::new(&PoseConfig::default()).context("loading the pose model")?;
@@ -530,19 +551,22 @@ fn main() -> Result<()> {
             }
             // The target's own scene, unchanged, plus one look-alike copy.
             for l in 0..lookalike_changes.len() {
+                let copy = lookalike(
+                    &scenes[*s].images[0],
+                    &scenes[*s].people[*p],
+                    lookalike_changes[l],
+                )?;
+                let copy = FrameColour::new(&copy, &config)?
+                    .describe(&scenes[*s].people[*p], &parts)
+                    .ok();
                 let mut described: Vec<Option<&Descriptor>> =
                     d[*s][0].iter().map(Option::as_ref).collect();
-                described.push(d[*s][lighting_count + l][*p].as_ref());
+                described.push(copy.as_ref());
                 let mut candidates: Vec<Option<f64>> = d[*s][0]
                     .iter()
                     .map(|x| x.as_ref().map(|x| sim(t, x)).transpose())
                     .collect::<Result<_, _>>()?;
-                candidates.push(
-                    d[*s][lighting_count + l][*p]
-                        .as_ref()
-                        .map(|x| sim(t, x))
-                        .transpose()?,
-                );
+                candidates.push(copy.as_ref().map(|x| sim(t, x)).transpose()?);
                 if let (Some(Some(target)), Some(Some(copy))) =
                     (candidates.get(*p), candidates.last())
                 {

@@ -137,7 +137,7 @@ impl Default for IdentConfig {
             min_colour_fraction: 0.15,
             accept_threshold: 0.55,
             ambiguity_margin: 0.08,
-            lookalike_similarity: 0.75,
+            lookalike_similarity: 0.6,
             adaptation_rate: 0.05,
             adapt_min_similarity: 0.75,
             torso_per_shoulder_width: 1.5,

@@ -137,6 +137,28 @@ impl Change {
     }
 }
 
+impl Change {
+    /// Applies the change inside `rect` only (clipped to the image): a
+    /// look-alike in the same scene, whose surroundings are unchanged.
+    pub fn apply_in(&self, image_bgr: &Mat, rect: core::Rect) -> Result<Mat, IdentError> {
+        let bounds = core::Rect::new(0, 0, image_bgr.cols(), image_bgr.rows());
+        let rect = rect & bounds;
+        let mut out = image_bgr.try_clone().map_err(cv("copying the image"))?;
+        if rect.width <= 0 || rect.height <= 0 {
+            return Ok(out);
+        }
+        let inside = Mat::roi(image_bgr, rect)
+            .and_then(|m| m.try_clone())
+            .map_err(cv("cropping"))?;
+        let changed = self.apply(&inside)?;
+        let mut target = Mat::roi_mut(&mut out, rect).map_err(cv("cropping"))?;
+        changed
+            .copy_to(&mut target)
+            .map_err(cv("pasting the change"))?;
+        Ok(out)
+    }
+}
+
 fn cv(context: &'static str) -> impl Fn(opencv::Error) -> IdentError {
     move |err| IdentError::OpenCv {
         context,
@@ -198,6 +220,19 @@ mod tests {
             pixel(&Change::HueShift(30).apply(&grey).expect("shift")),
             [100, 100, 100]
         );
+    }
+
+    #[test]
+    fn a_change_inside_a_rectangle_leaves_the_rest_alone() {
+        let image =
+            Mat::new_rows_cols_with_default(4, 4, CV_8UC3, Scalar::new(10.0, 20.0, 30.0, 0.0))
+                .expect("image");
+        let out = Change::Gain(2.0)
+            .apply_in(&image, core::Rect::new(2, 2, 10, 10))
+            .expect("apply");
+        assert_eq!(pixel(&out), [10, 20, 30]);
+        let p = out.at_2d::<Vec3b>(3, 3).expect("pixel");
+        assert_eq!([p[0], p[1], p[2]], [20, 40, 60]);
     }
 
     #[test]

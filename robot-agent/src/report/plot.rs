@@ -442,6 +442,13 @@ pub fn draw_trajectory(log: &RunLog) -> Result<Mat, PlotError> {
         "lookalike" => MAGENTA,
         _ => GREY,
     };
+    let robot: Vec<Point> = log
+        .frames
+        .iter()
+        .map(|f| to_px(f.robot_x_m, f.robot_y_m))
+        .collect();
+    // Under the people, wider: the robot walks in the target's footsteps.
+    polyline(&mut img, &robot, BLUE, 5)?;
     for (index, info) in log.people.iter().enumerate() {
         let path: Vec<Point> = log
             .frames
@@ -471,12 +478,6 @@ pub fn draw_trajectory(log: &RunLog) -> Result<Mat, PlotError> {
             )?;
         }
     }
-    let robot: Vec<Point> = log
-        .frames
-        .iter()
-        .map(|f| to_px(f.robot_x_m, f.robot_y_m))
-        .collect();
-    polyline(&mut img, &robot, BLUE, 2)?;
     // Heading arrows every 5 s.
     let mut next_t = 0.0;
     for f in &log.frames {

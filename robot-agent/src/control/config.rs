@@ -85,6 +85,13 @@ pub struct FollowConfig {
     /// Move each estimate into the robot's current frame with the odometry
     /// between its capture and now.
     pub latency_compensation: bool,
+    /// Also predict the person's own motion over the latency, from the
+    /// velocity of their odometry-frame positions (low-pass filtered).
+    pub predict_target_motion: bool,
+    /// Time constant of that velocity filter, seconds.
+    pub target_velocity_filter_s: f64,
+    /// Longest prediction of the person's motion, seconds.
+    pub max_prediction_s: f64,
     /// Forward offset of the camera rig from the robot's turning centre, metres.
     pub camera_forward_offset_m: f64,
     /// While searching, turn towards the side the target was last seen at this
@@ -128,6 +135,9 @@ impl Default for FollowConfig {
             estimate_slowdown_after_s: 0.25,
             max_estimate_latency_s: 1.5,
             latency_compensation: true,
+            predict_target_motion: true,
+            target_velocity_filter_s: 0.5,
+            max_prediction_s: 0.5,
             camera_forward_offset_m: 0.0,
             search_turn_rad_per_s: 0.0,
             require_server_liveliness: true,
@@ -246,6 +256,14 @@ impl Validate for FollowConfig {
             0.01,
             30.0,
         )?;
+        check_range(
+            prefix,
+            "target_velocity_filter_s",
+            self.target_velocity_filter_s,
+            0.0,
+            10.0,
+        )?;
+        check_range(prefix, "max_prediction_s", self.max_prediction_s, 0.0, 2.0)?;
         check_range(
             prefix,
             "camera_forward_offset_m",

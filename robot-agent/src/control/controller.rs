@@ -32,7 +32,7 @@ use sf_shared::wire::{
 
 use super::config::FollowConfig;
 use super::limits::slew;
-use super::odometry::{compose, reexpress_point, PoseHistory};
+use super::odometry::{compose, inverse, transform_point, PoseHistory};
 use super::pid::Pid;
 
 const NS_PER_S: f64 = 1e9;
@@ -157,6 +157,8 @@ pub struct TargetView {
     pub latency_s: f64,
     /// Whether odometry covered the capture time.
     pub compensated: bool,
+    /// Whether the person's own motion was predicted over the latency.
+    pub predicted: bool,
 }
 
 /// The result of one control tick.
@@ -194,6 +196,24 @@ enum Engagement {
     EStopped,
 }
 
+/// The person's position in the odometry frame and its filtered velocity.
+#[derive(Debug, Clone, Copy)]
+struct TargetTrack {
+    capture_ns: u64,
+    x_m: f64,
+    y_m: f64,
+    vx_m_per_s: f64,
+    vy_m_per_s: f64,
+    samples: u32,
+}
+
+/// Fastest plausible walking speed; faster apparent motion is clamped.
+const MAX_TARGET_SPEED_M_PER_S: f64 = 2.5;
+/// A gap longer than this between positions restarts the velocity estimate.
+const TRACK_GAP_NS: u64 = 1_000_000_000;
+/// Positions needed before the velocity is trusted for prediction.
+const TRACK_MIN_SAMPLES: u32 = 3;
+
 #[derive(Debug, Clone)]
 struct Received {
     estimate: TargetEstimate,
@@ -211,6 +231,7 @@ pub struct FollowController {
     server_alive: bool,
     hardware_estop: bool,
     latest: Option<Received>,
+    track: Option<TargetTrack>,
     history: PoseHistory,
     measured_velocity: Twist2D,
     range_pid: Pid,
@@ -238,6 +259,7 @@ impl FollowController {
             server_alive: false,
             hardware_estop: false,
             latest: None,
+            track: None,
             history: PoseHistory::new(HISTORY_SPAN_NS),
             measured_velocity: Twist2D::default(),
             command: Twist2D::default(),
@@ -322,6 +344,7 @@ impl FollowController {
                 if has_position(estimate.state) && estimate.bearing_rad != 0.0 {
                     self.last_bearing_sign = estimate.bearing_rad.signum();
                 }
+                self.update_track(&estimate);
                 self.latest = Some(Received {
                     estimate,
                     received_ns,
@@ -330,6 +353,71 @@ impl FollowController {
             Err(_) => self.stats.estimates_rejected += 1,
         }
         result
+    }
+
+    /// Folds the estimate's odometry-frame position into the target track.
+    fn update_track(&mut self, e: &TargetEstimate) {
+        let position = has_position(e.state)
+            .then(|| self.pose_at_capture(e.capture_ns))
+            .flatten()
+            .map(|then| {
+                let (x, y) = self.capture_point(e);
+                transform_point(&then, x, y)
+            });
+        let Some((x_m, y_m)) = position else {
+            self.track = None;
+            return;
+        };
+        let fresh = TargetTrack {
+            capture_ns: e.capture_ns,
+            x_m,
+            y_m,
+            vx_m_per_s: 0.0,
+            vy_m_per_s: 0.0,
+            samples: 1,
+        };
+        self.track = Some(match self.track {
+            Some(t)
+                if e.capture_ns > t.capture_ns && e.capture_ns - t.capture_ns < TRACK_GAP_NS =>
+            {
+                let dt_s = (e.capture_ns - t.capture_ns) as f64 / NS_PER_S;
+                let alpha = dt_s / (self.cfg.target_velocity_filter_s + dt_s);
+                let mut vx = t.vx_m_per_s + alpha * ((x_m - t.x_m) / dt_s - t.vx_m_per_s);
+                let mut vy = t.vy_m_per_s + alpha * ((y_m - t.y_m) / dt_s - t.vy_m_per_s);
+                let speed = vx.hypot(vy);
+                if speed > MAX_TARGET_SPEED_M_PER_S {
+                    vx *= MAX_TARGET_SPEED_M_PER_S / speed;
+                    vy *= MAX_TARGET_SPEED_M_PER_S / speed;
+                }
+                TargetTrack {
+                    vx_m_per_s: vx,
+                    vy_m_per_s: vy,
+                    samples: t.samples.saturating_add(1),
+                    ..fresh
+                }
+            }
+            _ => fresh,
+        });
+    }
+
+    /// The target relative to the robot at capture time (camera offset applied).
+    fn capture_point(&self, e: &TargetEstimate) -> (f64, f64) {
+        (
+            e.range_m + self.cfg.camera_forward_offset_m,
+            e.range_m * e.bearing_rad.tan(),
+        )
+    }
+
+    /// The odometry pose when a frame was captured, if the history knows it.
+    fn pose_at_capture(&self, capture_ns: u64) -> Option<Pose2D> {
+        let (latest_ns, latest_pose) = self.history.latest()?;
+        match self.history.pose_at(capture_ns) {
+            Some(pose) => Some(pose),
+            // Captured after the newest odometry sample: no motion known since.
+            None if capture_ns > latest_ns => Some(latest_pose),
+            // Older than the history: cannot compensate honestly.
+            None => None,
+        }
     }
 
     fn check_estimate(&self, e: &TargetEstimate, received_ns: u64) -> Result<(), EstimateRejected> {
@@ -603,8 +691,7 @@ impl FollowController {
 
     /// The target in the robot's frame now.
     fn target_now(&self, e: &TargetEstimate, now_ns: u64) -> TargetView {
-        let x_capture = e.range_m + self.cfg.camera_forward_offset_m;
-        let y_capture = e.range_m * e.bearing_rad.tan();
+        let (x_capture, y_capture) = self.capture_point(e);
         let latency_s = now_ns.saturating_sub(e.capture_ns) as f64 / NS_PER_S;
         let measured = TargetView {
             range_m: x_capture.hypot(y_capture),
@@ -613,26 +700,36 @@ impl FollowController {
             measured_bearing_rad: e.bearing_rad,
             latency_s,
             compensated: false,
+            predicted: false,
         };
         if !self.cfg.latency_compensation {
             return measured;
         }
-        let Some((latest_ns, latest_pose)) = self.history.latest() else {
+        let (Some((latest_ns, latest_pose)), Some(then)) =
+            (self.history.latest(), self.pose_at_capture(e.capture_ns))
+        else {
             return measured;
         };
-        let then = match self.history.pose_at(e.capture_ns) {
-            Some(pose) => pose,
-            // Captured after the newest odometry sample: no motion known since.
-            None if e.capture_ns > latest_ns => latest_pose,
-            // Older than the history: cannot compensate honestly.
-            None => return measured,
-        };
         let now = self.extrapolate(latest_ns, latest_pose, now_ns);
-        let (x, y) = reexpress_point(&then, &now, x_capture, y_capture);
+        let (mut x_odom, mut y_odom) = transform_point(&then, x_capture, y_capture);
+        let mut predicted = false;
+        if self.cfg.predict_target_motion {
+            if let Some(t) = self
+                .track
+                .filter(|t| t.capture_ns == e.capture_ns && t.samples >= TRACK_MIN_SAMPLES)
+            {
+                let horizon_s = latency_s.min(self.cfg.max_prediction_s);
+                x_odom += t.vx_m_per_s * horizon_s;
+                y_odom += t.vy_m_per_s * horizon_s;
+                predicted = true;
+            }
+        }
+        let (x, y) = transform_point(&inverse(&now), x_odom, y_odom);
         TargetView {
             range_m: x.hypot(y),
             bearing_rad: y.atan2(x),
             compensated: true,
+            predicted,
             ..measured
         }
     }

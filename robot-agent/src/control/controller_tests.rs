@@ -552,6 +552,7 @@ fn latency_compensation_reduces_the_overshoot_when_the_person_stops() {
     let closest = |compensate: bool| {
         let cfg = FollowConfig {
             latency_compensation: compensate,
+            predict_target_motion: false,
             ..FollowConfig::default()
         };
         let mut world = World::new(cfg);
@@ -604,4 +605,39 @@ proptest! {
             }
         }
     }
+}
+
+#[test]
+fn predicting_the_persons_motion_keeps_the_distance_while_walking() {
+    let run = |predict: bool| {
+        let cfg = FollowConfig {
+            predict_target_motion: predict,
+            ..FollowConfig::default()
+        };
+        let mut world = World::new(cfg);
+        let log = world.run(25_000, 600, walker);
+        let walking: Vec<f64> = log
+            .iter()
+            .filter(|(t, _)| *t > 6.0 && *t < 12.0)
+            .map(|(_, d)| (d - 2.0).abs())
+            .collect();
+        let mean_error = walking.iter().sum::<f64>() / walking.len() as f64;
+        let closest = log
+            .iter()
+            .filter(|(t, _)| *t > 12.0)
+            .map(|(_, d)| *d)
+            .fold(f64::INFINITY, f64::min);
+        (mean_error, closest)
+    };
+    let (error_with, closest_with) = run(true);
+    let (error_without, closest_without) = run(false);
+    eprintln!(
+        "600 ms latency, walking 0.4 m/s: mean |distance - 2 m| {error_with:.3} m with prediction, \
+         {error_without:.3} m without; closest after the stop {closest_with:.3} / {closest_without:.3} m"
+    );
+    assert!(error_with < error_without);
+    assert!(
+        closest_with > 1.8,
+        "prediction overshot to {closest_with:.3} m"
+    );
 }

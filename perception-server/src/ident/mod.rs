@@ -5,8 +5,10 @@
 //! histogram of hue alone is the template, and every detected person whose
 //! histogram is similar enough to the template is the target.
 //! [`IdentConfig::paper`] is exactly that; the default configuration adds
-//! what measured better (docs/identification.md): grey-world colour
-//! normalisation, a hue-saturation histogram and the legs as a second cue.
+//! what measured better (docs/identification.md): per-channel equalisation
+//! over the person's surround (robust to light level, gamma and colour casts
+//! without depending on the rest of the scene), a hue x saturation
+//! histogram with a slight hue blur, and an ambiguity report for look-alikes.
 //!
 //! The flow, each step its own module:
 //!
@@ -19,11 +21,14 @@
 //!    information* ([`IdentError::NoColourInformation`]), never a random match.
 //! 3. [`decision`]: over all candidates in a frame, the best match above the
 //!    threshold, or *ambiguous* when a second one is above the threshold and
-//!    close, so the tracker decides by motion and position instead (pure).
+//!    close to it or looks like it, so the tracker decides by motion and
+//!    position instead (pure).
 //! 4. [`template`]: the versioned JSON template file (descriptor, when and
 //!    from what it was made, the config and thresholds), enrolment from a
 //!    frame, and slow adaptation that only learns from confident,
 //!    unambiguous matches.
+//! 5. [`lighting`]: synthetic lighting changes and look-alikes, shared by
+//!    the tests and the `ident_sweep` bench.
 //!
 //! The one-call API the server uses: [`describe`] (or [`describe_people`]
 //! for a whole frame), [`similarity`], [`identify`], and

@@ -251,7 +251,9 @@ impl StereoCalibration {
             mat_row(&self.right.distortion)?,
         );
         let r = mat3(&self.rotation)?;
-        let t = mat_row(&self.translation_m)?;
+        // A column vector: stereoRectify multiplies R by T.
+        let [tx, ty, tz] = self.translation_m;
+        let t = Mat::from_slice_2d(&[[tx], [ty], [tz]])?;
         let size = Size::new(self.image_width_px as i32, self.image_height_px as i32);
         let (mut r1, mut r2, mut p1, mut p2, mut q) = (
             Mat::default(),

@@ -211,4 +211,16 @@ mod tests {
             Some(PathBuf::from("/abs/r2.json"))
         );
     }
+
+    #[test]
+    fn the_shipped_example_loads_and_matches_the_defaults_it_documents() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/config/server.toml");
+        let config = ServerConfig::load(&path).expect("deploy/config/server.toml is valid");
+        assert_eq!(config.fusion, FusionConfig::default());
+        assert_eq!(config.track, TrackConfig::default());
+        assert_eq!(config.rig, RigConfig::default());
+        assert!(config
+            .template_path("p3at-1")
+            .is_some_and(|p| p.ends_with("deploy/config/templates/p3at-1.json")));
+    }
 }

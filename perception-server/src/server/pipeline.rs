@@ -213,6 +213,17 @@ fn ms_since(start: Instant) -> f32 {
     (start.elapsed().as_secs_f64() * 1e3) as f32
 }
 
+/// One frame measured: both views identified, and their association.
+#[derive(Debug, Clone)]
+pub struct Measured {
+    /// The left view.
+    pub left: ViewIdentity,
+    /// The right view.
+    pub right: ViewIdentity,
+    /// The fused target(s), or why there is none.
+    pub association: Result<Association, FusionError>,
+}
+
 /// What the server keeps per robot.
 #[derive(Debug)]
 pub struct RobotState {
@@ -365,44 +376,9 @@ impl Perception {
             ));
         };
 
-        let (left_detection, right_detection) = self.pose.detect_pair(&left, &right)?;
-        timings.preprocess_ms = left_detection.timing.preprocess_ms as f32;
-        timings.inference_ms = left_detection.timing.inference_ms as f32;
-        timings.pose_decode_ms = left_detection.timing.decode_ms as f32;
-
-        let start = Instant::now();
-        let left_identity = identify_view(template, &left, left_detection.people);
-        let right_identity = identify_view(template, &right, right_detection.people);
-        timings.identify_ms = ms_since(start);
-
-        let start = Instant::now();
-        let fusion = fusion_for(template, &self.fusion);
         let velocity = robot.motion.velocity_px_per_s(capture_ns);
-        let association = correct_right_view(
-            &right_identity.people,
-            skew_ns,
-            velocity,
-            fusion.max_skew_ms,
-        )
-        .and_then(|(right_people, correction)| {
-            let association = fuse_views(
-                &self.rig,
-                &fusion,
-                &left_identity,
-                &right_people,
-                &right_identity,
-                self.rectification.as_ref(),
-            )?;
-            Ok(self.refined(
-                association,
-                (&left, &right),
-                &left_identity.people,
-                &right_identity.people,
-                (correction.shift_u_px, correction.shift_v_px),
-                &fusion,
-            ))
-        });
-        timings.fusion_ms = ms_since(start);
+        let measured = self.measure(template, &left, &right, skew_ns, velocity, &mut timings)?;
+        let (left_identity, association) = (measured.left, measured.association);
 
         let start = Instant::now();
         let observations = match &association {
@@ -456,6 +432,62 @@ impl Perception {
         timings.total_ms = ms_since(received);
         robot.last_timings = timings.clone();
         Ok(estimate_message(robot, frame, &track, timings))
+    }
+
+    /// Detects (both views as one batch), identifies each view against
+    /// `template`, corrects the right view for `skew_ns` with the target's
+    /// image velocity, and fuses: everything of a frame but the tracker.
+    pub fn measure(
+        &mut self,
+        template: &Template,
+        left: &Mat,
+        right: &Mat,
+        skew_ns: i64,
+        velocity_px_per_s: Option<(f64, f64)>,
+        timings: &mut StageTimings,
+    ) -> Result<Measured, FrameError> {
+        let (left_detection, right_detection) = self.pose.detect_pair(left, right)?;
+        timings.preprocess_ms = left_detection.timing.preprocess_ms as f32;
+        timings.inference_ms = left_detection.timing.inference_ms as f32;
+        timings.pose_decode_ms = left_detection.timing.decode_ms as f32;
+
+        let start = Instant::now();
+        let left_identity = identify_view(template, left, left_detection.people);
+        let right_identity = identify_view(template, right, right_detection.people);
+        timings.identify_ms = ms_since(start);
+
+        let start = Instant::now();
+        let fusion = fusion_for(template, &self.fusion);
+        let association = correct_right_view(
+            &right_identity.people,
+            skew_ns,
+            velocity_px_per_s,
+            fusion.max_skew_ms,
+        )
+        .and_then(|(right_people, correction)| {
+            let association = fuse_views(
+                &self.rig,
+                &fusion,
+                &left_identity,
+                &right_people,
+                &right_identity,
+                self.rectification.as_ref(),
+            )?;
+            Ok(self.refined(
+                association,
+                (left, right),
+                &left_identity.people,
+                &right_identity.people,
+                (correction.shift_u_px, correction.shift_v_px),
+                &fusion,
+            ))
+        });
+        timings.fusion_ms = ms_since(start);
+        Ok(Measured {
+            left: left_identity,
+            right: right_identity,
+            association,
+        })
     }
 
     /// Re-measures each associated pair with the right keypoints refined

@@ -92,6 +92,9 @@ pub struct FollowConfig {
     pub target_velocity_filter_s: f64,
     /// Longest prediction of the person's motion, seconds.
     pub max_prediction_s: f64,
+    /// Fraction of the person's speed away from the robot fed forward into
+    /// the forward command (needs `predict_target_motion`; 0 = pure PID).
+    pub speed_feed_forward: f64,
     /// Forward offset of the camera rig from the robot's turning centre, metres.
     pub camera_forward_offset_m: f64,
     /// While searching, turn towards the side the target was last seen at this
@@ -138,6 +141,7 @@ impl Default for FollowConfig {
             predict_target_motion: true,
             target_velocity_filter_s: 0.5,
             max_prediction_s: 0.5,
+            speed_feed_forward: 0.0,
             camera_forward_offset_m: 0.0,
             search_turn_rad_per_s: 0.0,
             require_server_liveliness: true,
@@ -264,6 +268,13 @@ impl Validate for FollowConfig {
             10.0,
         )?;
         check_range(prefix, "max_prediction_s", self.max_prediction_s, 0.0, 2.0)?;
+        check_range(
+            prefix,
+            "speed_feed_forward",
+            self.speed_feed_forward,
+            0.0,
+            1.5,
+        )?;
         check_range(
             prefix,
             "camera_forward_offset_m",

@@ -400,6 +400,29 @@ impl FollowController {
         });
     }
 
+    /// The person's ground speed along the line of sight, positive away
+    /// from the robot (0 without a trusted track or with prediction off).
+    fn away_speed_m_per_s(&self, e: &TargetEstimate) -> f64 {
+        if !self.cfg.predict_target_motion {
+            return 0.0;
+        }
+        let Some(t) = self
+            .track
+            .filter(|t| t.capture_ns == e.capture_ns && t.samples >= TRACK_MIN_SAMPLES)
+        else {
+            return 0.0;
+        };
+        let Some((_, robot)) = self.history.latest() else {
+            return 0.0;
+        };
+        let (dx, dy) = (t.x_m - robot.x_m, t.y_m - robot.y_m);
+        let distance = dx.hypot(dy);
+        if distance < 1e-6 {
+            return 0.0;
+        }
+        ((t.vx_m_per_s * dx + t.vy_m_per_s * dy) / distance).max(0.0)
+    }
+
     /// The target relative to the robot at capture time (camera offset applied).
     fn capture_point(&self, e: &TargetEstimate) -> (f64, f64) {
         (
@@ -611,8 +634,17 @@ impl FollowController {
             self.range_pid.reset();
             0.0
         } else {
-            self.range_pid
-                .update(range_error, dt_s, -reverse_max, forward_max)
+            // Feed-forward of the person's speed away from the robot, so the
+            // PID need not hold a range error to keep pace with a walker.
+            let feed_forward =
+                self.away_speed_m_per_s(&received.estimate) * self.cfg.speed_feed_forward;
+            let pid = self.range_pid.update(
+                range_error,
+                dt_s,
+                -reverse_max - feed_forward,
+                forward_max - feed_forward,
+            );
+            (pid + feed_forward).clamp(-reverse_max, forward_max)
         };
         let bearing_error = dead_band(target.bearing_rad, self.cfg.bearing_dead_band_rad);
         let angular_target =

@@ -641,3 +641,34 @@ fn predicting_the_persons_motion_keeps_the_distance_while_walking() {
         "prediction overshot to {closest_with:.3} m"
     );
 }
+
+#[test]
+fn speed_feed_forward_trades_walking_lag_for_some_overshoot() {
+    let run = |feed_forward: f64| {
+        let cfg = FollowConfig {
+            speed_feed_forward: feed_forward,
+            ..FollowConfig::default()
+        };
+        let mut world = World::new(cfg);
+        let log = world.run(25_000, 600, walker);
+        let walking: Vec<f64> = log
+            .iter()
+            .filter(|(t, _)| *t > 6.0 && *t < 12.0)
+            .map(|(_, d)| (d - 2.0).abs())
+            .collect();
+        let closest = log
+            .iter()
+            .filter(|(t, _)| *t > 12.0)
+            .map(|(_, d)| *d)
+            .fold(f64::INFINITY, f64::min);
+        (walking.iter().sum::<f64>() / walking.len() as f64, closest)
+    };
+    let (lag_off, closest_off) = run(0.0);
+    let (lag_half, closest_half) = run(0.5);
+    eprintln!(
+        "600 ms latency: feed-forward 0: walking error {lag_off:.3} m, closest {closest_off:.3} m; \
+         0.5: walking error {lag_half:.3} m, closest {closest_half:.3} m"
+    );
+    assert!(lag_half < lag_off);
+    assert!(closest_off > 1.9 && closest_half > 1.8);
+}

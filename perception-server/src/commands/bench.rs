@@ -409,13 +409,16 @@ fn run_ours(
     Ok(())
 }
 
+/// Full-frame range, fast-path range, whether the right view ran on the crop.
+type RangeRow = (Option<f64>, Option<f64>, bool);
+
 /// Range of the target by one raw measurement (no tracker), full and fast.
 fn measure_ranges(
     perception: &mut Perception,
     crops: &mut CropDetector,
     set: &FrameSet,
     robots: &mut [RobotState],
-) -> Result<Vec<(Option<f64>, Option<f64>, bool)>> {
+) -> Result<Vec<RangeRow>> {
     let mut out = Vec::new();
     for (pair, robot) in set.pairs.iter().zip(robots.iter_mut()) {
         let left = decode_jpeg(&pair.left_jpeg, View::Left, 0)?;
@@ -429,7 +432,12 @@ fn measure_ranges(
             .and_then(|a| a.targets.first().map(|t| t.measurement.range_m));
         let mut t = StageTimings::default();
         let (fast, outcome) = crate::fastpath::measure_fast(
-            perception, crops, &template, &left, &right, 0, None, &mut t,
+            perception,
+            crops,
+            &template,
+            (&left, &right),
+            (0, None),
+            &mut t,
         )?;
         let fast_range = fast
             .association
@@ -844,7 +852,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut worst_rel = 0.0_f64;
     for (set, list) in sets.iter().zip(robots.iter_mut()) {
         let ranges = measure_ranges(&mut perception, &mut crops, set, list)?;
-        let mut by_z: BTreeMap<i64, Vec<(Option<f64>, Option<f64>, bool)>> = BTreeMap::new();
+        let mut by_z: BTreeMap<i64, Vec<RangeRow>> = BTreeMap::new();
         for (pair, r) in set.pairs.iter().zip(ranges) {
             by_z.entry((pair.truth_m * 100.0).round() as i64)
                 .or_default()
@@ -966,6 +974,9 @@ fn input_size_table(
     Ok(())
 }
 
+/// Transport, transport + JPEG decode, and publish times, milliseconds.
+type LatencySamples = (Vec<f64>, Vec<f64>, Vec<f64>);
+
 /// Capture-to-decoded latency of StereoFrames over zenoh on loopback: one
 /// session publishes (stamping the capture time just before encoding), the
 /// other receives, opens the envelope and decodes both JPEGs.
@@ -981,7 +992,7 @@ fn latency(rig: &PinholeRig, pair: &Pair, frames: usize) -> Result<()> {
     let key = keys.stereo();
     let (frames_out, jpeg_bytes) = (frames.max(10), pair.left_jpeg.len() + pair.right_jpeg.len());
     let template = frame_of(pair, 0, rig);
-    let result: Result<(Vec<f64>, Vec<f64>, Vec<f64>)> = runtime.block_on(async move {
+    let result: Result<LatencySamples> = runtime.block_on(async move {
         let server = sf_shared::session::open(&ZenohSettings::listening(&endpoint)).await?;
         let robot = sf_shared::session::open(&ZenohSettings::connecting(&endpoint)).await?;
         let subscriber = server
@@ -994,7 +1005,7 @@ fn latency(rig: &PinholeRig, pair: &Pair, frames: usize) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("publisher: {e}"))?;
         // Let the two sessions see each other's declarations.
         tokio::time::sleep(Duration::from_millis(500)).await;
-        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+        let (tx, mut rx) = tokio::sync::mpsc::channel(frames_out + 16);
         let receiver = tokio::spawn(async move {
             while let Ok(sample) = subscriber.recv_async().await {
                 let received = Instant::now();
@@ -1015,6 +1026,7 @@ fn latency(rig: &PinholeRig, pair: &Pair, frames: usize) -> Result<()> {
                 let done = Instant::now();
                 if tx
                     .send((frame.sequence, received, transport_done, done))
+                    .await
                     .is_err()
                 {
                     break;

@@ -226,7 +226,7 @@ impl CropDetector {
         if !(config.margin_px >= 0.0 && config.margin_px.is_finite()) {
             return bad("margin_px", config.margin_px, "finite, >= 0");
         }
-        if config.size_step_px == 0 || config.size_step_px % 8 != 0 {
+        if config.size_step_px == 0 || !config.size_step_px.is_multiple_of(8) {
             return bad(
                 "size_step_px",
                 f64::from(config.size_step_px),
@@ -323,16 +323,16 @@ pub enum FastOutcome {
 }
 
 /// [`Perception::measure`] with the right view on the epipolar crop of the
-/// left target. Times go into `timings` the same way (preprocess,
+/// left target; `images` are `(left, right)`, `skew` is the capture skew
+/// (ns) and the target's image velocity (px/s) as `Perception::measure`
+/// takes them. Times go into `timings` the same way (preprocess,
 /// inference and decode summed over both network runs).
 pub fn measure_fast(
     perception: &mut Perception,
     crops: &mut CropDetector,
     template: &Template,
-    left: &Mat,
-    right: &Mat,
-    skew_ns: i64,
-    velocity_px_per_s: Option<(f64, f64)>,
+    (left, right): (&Mat, &Mat),
+    (skew_ns, velocity_px_per_s): (i64, Option<(f64, f64)>),
     timings: &mut StageTimings,
 ) -> Result<(Measured, FastOutcome), FrameError> {
     let left_detection = perception.pose.detect(left)?;
@@ -467,10 +467,8 @@ pub fn process_fast(
         perception,
         crops,
         &template,
-        &left,
-        &right,
-        frame.capture_skew_ns(),
-        None,
+        (&left, &right),
+        (frame.capture_skew_ns(), None),
         &mut timings,
     )?;
     let start = Instant::now();

@@ -120,26 +120,45 @@ impl Scene {
     /// Both views with `people` pasted far to near (nearer people hide
     /// farther ones).
     pub fn render(&self, people: &[(&PersonCrop, Placement)]) -> opencv::Result<(Mat, Mat)> {
+        self.render_views(people, people)
+    }
+
+    /// Both views, each with its own placements: the right camera of an
+    /// unsynchronised pair sees a walking person where they are at its own
+    /// capture time.
+    pub fn render_views(
+        &self,
+        left: &[(&PersonCrop, Placement)],
+        right: &[(&PersonCrop, Placement)],
+    ) -> opencv::Result<(Mat, Mat)> {
+        Ok((
+            self.render_view(left, false)?,
+            self.render_view(right, true)?,
+        ))
+    }
+
+    fn render_view(
+        &self,
+        people: &[(&PersonCrop, Placement)],
+        right_view: bool,
+    ) -> opencv::Result<Mat> {
         let mut order: Vec<&(&PersonCrop, Placement)> = people.iter().collect();
         order.sort_by(|a, b| b.1.z_m.total_cmp(&a.1.z_m));
-        let mut views = [self.background.try_clone()?, self.background.try_clone()?];
+        let mut view = self.background.try_clone()?;
         for (crop, at) in order {
-            for (i, view) in views.iter_mut().enumerate() {
-                let m = Mat::from_slice_2d(&self.crop_to_view(crop, *at, i == 1))?;
-                let size = view.size()?;
-                imgproc::warp_affine(
-                    &crop.image,
-                    view,
-                    &m,
-                    size,
-                    imgproc::INTER_LINEAR,
-                    opencv::core::BORDER_TRANSPARENT,
-                    Scalar::default(),
-                )?;
-            }
+            let m = Mat::from_slice_2d(&self.crop_to_view(crop, *at, right_view))?;
+            let size = view.size()?;
+            imgproc::warp_affine(
+                &crop.image,
+                &mut view,
+                &m,
+                size,
+                imgproc::INTER_LINEAR,
+                opencv::core::BORDER_TRANSPARENT,
+                Scalar::default(),
+            )?;
         }
-        let [left, right] = views;
-        Ok((left, right))
+        Ok(view)
     }
 }
 

@@ -411,7 +411,15 @@ impl Perception {
             (Ok(association), Some(i)) => association.targets.get(i).map(|t| t.left_index),
             _ => None,
         };
-        match chosen_left.and_then(|i| left_identity.people.get(i).and_then(centre_px)) {
+        // While acquiring, the most similar pair is what the tracker is
+        // testing; its motion must be known before the track is confirmed,
+        // or the first, uncorrected ranges would set the gate.
+        let moving_left = match (&association, track.state) {
+            (_, TrackState::Tracking | TrackState::Coasting) => chosen_left,
+            (Ok(association), _) => association.best().map(|t| t.left_index),
+            _ => None,
+        };
+        match moving_left.and_then(|i| left_identity.people.get(i).and_then(centre_px)) {
             Some(centre) => robot.motion.observe(capture_ns, centre),
             None => robot.motion.miss(),
         }

@@ -422,22 +422,26 @@ impl Tracker {
         } else {
             TrackState::Searching
         };
-        let next = match tentative {
-            Some((filter, hits)) => {
-                let mut predicted = filter.predicted(capture_ns, config);
-                self.select(&predicted, observations)
-                    .map(|(i, residual, s_inv)| {
-                        predicted.update(residual, s_inv);
-                        (predicted, hits + 1, i)
-                    })
+        let continued = tentative.and_then(|(filter, hits)| {
+            let mut predicted = filter.predicted(capture_ns, config);
+            self.select(&predicted, observations)
+                .map(|(i, residual, s_inv)| {
+                    predicted.update(residual, s_inv);
+                    (predicted, hits + 1, i)
+                })
+        });
+        // A tentative track that misses starts over from this frame's most
+        // similar candidate; identity alone cannot start one between
+        // look-alikes.
+        let next = continued.or_else(|| {
+            if observations.ambiguous {
+                return None;
             }
-            // Identity alone cannot start a track between look-alikes.
-            None if observations.ambiguous => None,
-            None => observations
+            observations
                 .candidates
                 .first()
-                .map(|o| (Filter::new(o, capture_ns, config), 1, 0)),
-        };
+                .map(|o| (Filter::new(o, capture_ns, config), 1, 0))
+        });
         match next {
             Some((filter, hits, i)) if hits >= config.reacquire_frames => {
                 let observation = observations.candidates[i];

@@ -638,3 +638,85 @@ fn estimate_message(
     robot.last_estimate = Some(estimate.clone());
     estimate
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn garbage_and_truncated_jpegs_are_typed_errors_not_panics() {
+        for bytes in [
+            &b""[..],
+            &b"not a jpeg"[..],
+            &[0xFF, 0xD8, 0xFF, 0xE0, 0, 16][..],
+        ] {
+            let err = decode_jpeg(bytes, View::Right, 7).unwrap_err();
+            assert!(
+                matches!(
+                    err,
+                    FrameError::BadJpeg {
+                        view: View::Right,
+                        sequence: 7,
+                        ..
+                    }
+                ),
+                "{err}"
+            );
+            assert_eq!(err.counter(), "frames_bad_jpeg");
+        }
+    }
+
+    #[test]
+    fn a_real_jpeg_decodes_to_bgr() {
+        let image = Mat::new_rows_cols_with_default(
+            48,
+            64,
+            opencv::core::CV_8UC3,
+            opencv::core::Scalar::all(120.0),
+        )
+        .expect("mat");
+        let jpeg = crate::fusion::composite::encode_jpeg(&image, 90).expect("encode");
+        let back = decode_jpeg(&jpeg, View::Left, 1).expect("decode");
+        assert_eq!((back.cols(), back.rows(), back.channels()), (64, 48, 3));
+    }
+
+    #[test]
+    fn every_refusal_has_its_own_counter() {
+        let refusals = [
+            FusionError::NotIdentified {
+                view: View::Left,
+                best_similarity: 0.0,
+                min_similarity: 0.5,
+            },
+            FusionError::NotIdentified {
+                view: View::Right,
+                best_similarity: 0.0,
+                min_similarity: 0.5,
+            },
+            FusionError::TooFewKeypoints {
+                usable: 0,
+                needed: 2,
+            },
+            FusionError::RowsInconsistent {
+                row_offset_px: 9.0,
+                rejected: 3,
+                matched: 4,
+                tolerance_px: 6.0,
+            },
+            FusionError::NonPositiveDisparity { disparity_px: -1.0 },
+            FusionError::OutOfRange {
+                range_m: 12.0,
+                min_range_m: 0.5,
+                max_range_m: 10.0,
+            },
+            FusionError::SkewTooLarge {
+                skew_ms: 150.0,
+                max_skew_ms: 100.0,
+            },
+        ];
+        let mut names: Vec<&str> = refusals.iter().map(refusal_counter).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), refusals.len());
+    }
+}

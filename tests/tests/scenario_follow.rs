@@ -11,6 +11,8 @@
 //! the wall clock) and take the scenario's length each, 30-40 s; the three
 //! not run by default are `#[ignore]`d for time only:
 //! `cargo test -p e2e-tests --test scenario_follow -- --include-ignored`.
+//! One fault run (ignored too) kills the perception server mid-run: the robot
+//! must command no motion 0.5 s later, and follow again once it is restarted.
 //! Skips loudly without the model or the binaries.
 
 use std::path::{Path, PathBuf};
@@ -18,7 +20,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use e2e_tests::{workspace_binary, workspace_root};
-use robot_agent::report::build::{assemble, read_json_lines, EventLine, TruthLine};
+use robot_agent::report::build::{
+    assemble, read_json_lines, Event, EventLine, RecordedStatus, TruthLine,
+};
 use robot_agent::report::Report;
 use robot_agent::scene::Scenario;
 
@@ -58,6 +62,22 @@ fn log_file(dir: &Path, name: &str) -> Stdio {
 /// Runs one scenario end to end; `None` (after a SKIP line) when the model
 /// or the binaries are missing.
 fn follow_run(name: &str) -> Option<Report> {
+    follow_run_with(name, None).map(|(report, _)| report)
+}
+
+/// What the server-kill fault did: when it was killed and restarted, and
+/// the recorded events.
+struct KillFault {
+    killed_ns: u64,
+    events: Vec<EventLine>,
+}
+
+/// [`follow_run`], optionally killing the server `kill_after` into the run
+/// and starting it again 3 s later.
+fn follow_run_with(
+    name: &str,
+    kill_after: Option<Duration>,
+) -> Option<(Report, Option<KillFault>)> {
     let root = workspace_root();
     let model = root.join("models/openpose-mobilenet-thin.onnx");
     let agent = workspace_binary("robot-agent");
@@ -112,17 +132,20 @@ fn follow_run(name: &str) -> Option<Report> {
 
     let server_ep = format!("tcp/127.0.0.1:{}", free_port());
     let recorder_ep = format!("tcp/127.0.0.1:{}", free_port());
-    let mut server_process = Process(
-        Command::new(&server)
-            .arg("run")
-            .arg("--config")
-            .arg(dir.join("server.toml"))
-            .args(["--listen", &server_ep])
-            .stdout(log_file(&dir, "server.log"))
-            .stderr(log_file(&dir, "server.err"))
-            .spawn()
-            .expect("perception-server run"),
-    );
+    let start_server = |log: &str| {
+        Process(
+            Command::new(&server)
+                .arg("run")
+                .arg("--config")
+                .arg(dir.join("server.toml"))
+                .args(["--listen", &server_ep])
+                .stdout(log_file(&dir, &format!("{log}.log")))
+                .stderr(log_file(&dir, &format!("{log}.err")))
+                .spawn()
+                .expect("perception-server run"),
+        )
+    };
+    let mut server_process = start_server("server");
     let mut recorder = Process(
         Command::new(&agent)
             .args(["scene", "record", "--robot", robot, "--connect", &server_ep])
@@ -140,23 +163,35 @@ fn follow_run(name: &str) -> Option<Report> {
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    let status = Command::new(&agent)
-        .args(["scene", "run", "--scenario"])
-        .arg(&scenario_path)
-        .args(["--robot-id", robot, "--config"])
-        .arg(dir.join("agent.toml"))
-        .args([
-            "--connect",
-            &server_ep,
-            "--connect",
-            &recorder_ep,
-            "--follow",
-            "--truth",
-        ])
-        .arg(dir.join("truth.jsonl"))
-        .stderr(log_file(&dir, "agent.log"))
-        .status()
-        .expect("robot-agent scene run");
+    let mut agent_process = Process(
+        Command::new(&agent)
+            .args(["scene", "run", "--scenario"])
+            .arg(&scenario_path)
+            .args(["--robot-id", robot, "--config"])
+            .arg(dir.join("agent.toml"))
+            .args([
+                "--connect",
+                &server_ep,
+                "--connect",
+                &recorder_ep,
+                "--follow",
+                "--truth",
+            ])
+            .arg(dir.join("truth.jsonl"))
+            .stderr(log_file(&dir, "agent.log"))
+            .spawn()
+            .expect("robot-agent scene run"),
+    );
+    let mut killed_ns = None;
+    if let Some(after) = kill_after {
+        std::thread::sleep(after);
+        let _ = server_process.0.kill();
+        let _ = server_process.0.wait();
+        killed_ns = Some(sf_shared::unix_time_ns());
+        std::thread::sleep(Duration::from_secs(3));
+        server_process = start_server("server-restarted");
+    }
+    let status = agent_process.0.wait().expect("robot-agent scene run");
     assert!(status.success(), "scene run failed; see {}", dir.display());
     interrupt(&mut recorder);
     interrupt(&mut server_process);
@@ -168,7 +203,8 @@ fn follow_run(name: &str) -> Option<Report> {
     let log = assemble(&scenario, 2.0, &truth, &events, vec!["e2e".into()]);
     let report = Report::from_log(&log);
     eprintln!("{}", report.summary());
-    Some(report)
+    let fault = killed_ns.map(|killed_ns| KillFault { killed_ns, events });
+    Some((report, fault))
 }
 
 fn assert_ends_behind_the_stopped_target(name: &str, report: &Report) {
@@ -238,4 +274,33 @@ fn lookalike_is_never_followed_for_more_than_a_second() {
         "followed the look-alike for {:.1} s",
         report.lookalike_longest_s
     );
+}
+
+#[test]
+#[ignore = "40 s of real time; run with --include-ignored"]
+fn server_killed_mid_run_stops_the_robot_and_a_restart_resumes_following() {
+    // 10 s in: the target walks (4-14 s) and the robot follows.
+    let Some((report, fault)) =
+        follow_run_with("straight-stop-restart", Some(Duration::from_secs(10)))
+    else {
+        return;
+    };
+    let fault = fault.expect("the kill happened");
+    // The first status stamped 0.5 s after the kill commands no motion.
+    let after: Vec<&RecordedStatus> = fault
+        .events
+        .iter()
+        .filter_map(|e| match &e.event {
+            Event::Status(s) if s.stamp_ns >= fault.killed_ns + 500_000_000 => Some(s),
+            _ => None,
+        })
+        .collect();
+    let first = after.first().expect("statuses after the kill");
+    assert_eq!(
+        first.commanded_m_per_s.unwrap_or(0.0),
+        0.0,
+        "still driving 0.5 s after the server died: {first:?}"
+    );
+    // Following resumed with the restarted server: it ends behind the target.
+    assert_ends_behind_the_stopped_target("server killed and restarted", &report);
 }

@@ -22,7 +22,7 @@ use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::Session;
+use zenoh::{Session, Wait as _};
 
 use crate::keys::{self, InvalidName, RobotKeys};
 use crate::tap::JsonView;
@@ -194,11 +194,28 @@ impl<M: JsonView> StreamPublisher<M> {
     /// Declares the stream on `key` (built with [`RobotKeys`]) with the kind's
     /// default options.
     pub async fn declare(session: &Session, key: &str) -> Result<Self, PublishError> {
-        Self::declare_with(session, key, StreamOptions::for_kind(M::KIND)).await
+        Self::declare_blocking(session, key)
     }
 
     /// Declares the stream with explicit options.
     pub async fn declare_with(
+        session: &Session,
+        key: &str,
+        options: StreamOptions,
+    ) -> Result<Self, PublishError> {
+        Self::declare_with_blocking(session, key, options)
+    }
+
+    /// [`Self::declare`] for threads outside an async runtime (the perception
+    /// server's worker). zenoh 1.x resolves declarations and puts
+    /// synchronously either way (its futures are `ready(self.wait())`), so the
+    /// async methods are thin wrappers over these.
+    pub fn declare_blocking(session: &Session, key: &str) -> Result<Self, PublishError> {
+        Self::declare_with_blocking(session, key, StreamOptions::for_kind(M::KIND))
+    }
+
+    /// [`Self::declare_with`] for threads outside an async runtime.
+    pub fn declare_with_blocking(
         session: &Session,
         key: &str,
         options: StreamOptions,
@@ -218,7 +235,7 @@ impl<M: JsonView> StreamPublisher<M> {
             .priority(options.priority)
             .congestion_control(options.congestion_control)
             .express(options.express)
-            .await
+            .wait()
             .map_err(|e| declare_error(key, e))?;
         let mirror = if options.mirror == MirrorRate::Off {
             None
@@ -229,7 +246,7 @@ impl<M: JsonView> StreamPublisher<M> {
                     .encoding(Encoding::APPLICATION_JSON)
                     .priority(lower(options.priority))
                     .congestion_control(CongestionControl::Drop)
-                    .await
+                    .wait()
                     .map_err(|e| declare_error(&mirror_key, e))?,
             )
         };
@@ -249,11 +266,16 @@ impl<M: JsonView> StreamPublisher<M> {
 
     /// Publishes `message` in bincode and, when the gate admits it, its JSON view.
     pub async fn put(&mut self, message: &M) -> Result<PutReport, PublishError> {
+        self.put_blocking(message)
+    }
+
+    /// [`Self::put`] for threads outside an async runtime.
+    pub fn put_blocking(&mut self, message: &M) -> Result<PutReport, PublishError> {
         let bytes = wire::encode(message);
         let binary_bytes = bytes.len();
         self.binary
             .put(bytes)
-            .await
+            .wait()
             .map_err(|e| PublishError::Put {
                 key: self.key.clone(),
                 detail: e.to_string(),
@@ -263,7 +285,7 @@ impl<M: JsonView> StreamPublisher<M> {
             if self.gate.admit(Instant::now()) {
                 let line = message.json_view().to_string();
                 mirrored_bytes = Some(line.len());
-                mirror.put(line).await.map_err(|e| PublishError::Put {
+                mirror.put(line).wait().map_err(|e| PublishError::Put {
                     key: mirror.key_expr().to_string(),
                     detail: e.to_string(),
                 })?;

@@ -28,11 +28,10 @@ use std::time::{Duration, Instant};
 
 use sf_shared::keys::{self, RobotKeys};
 use sf_shared::pairing::{FramePairer, PairerConfig};
-use sf_shared::wire::{self, Command, CommandAction, MessageKind, StereoFrame, Telemetry};
+use sf_shared::publish::StreamPublisher;
+use sf_shared::wire::{self, Command, CommandAction, StereoFrame, TargetEstimate, Telemetry};
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
-use zenoh::pubsub::Publisher;
-use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
@@ -250,8 +249,8 @@ enum Work {
 /// A robot's state and its zenoh handles.
 struct ServedRobot {
     state: RobotState,
-    target: Publisher<'static>,
-    telemetry: Publisher<'static>,
+    target: StreamPublisher<TargetEstimate>,
+    telemetry: StreamPublisher<Telemetry>,
     _alive: LivelinessToken,
     processed_since_tick: u64,
 }
@@ -277,23 +276,17 @@ impl Worker {
         if !self.robots.contains_key(robot_id) {
             let keys = RobotKeys::new(robot_id).map_err(|e| declare_error("robot keys", e))?;
             let node = &self.config.server.node_name;
-            let target = self
-                .session
-                .declare_publisher(keys.target())
-                .encoding(Encoding::from(MessageKind::TargetEstimate.encoding()))
-                .congestion_control(CongestionControl::Block)
-                .priority(Priority::InteractiveHigh)
-                .wait()
-                .map_err(|e| declare_error(keys.target(), e))?;
+            // Bincode on the stream's key and its JSON view on the mirror key
+            // (docs/taps.md), so generic zenoh taps can read the estimates.
+            let target =
+                StreamPublisher::<TargetEstimate>::declare_blocking(&self.session, &keys.target())
+                    .map_err(|e| declare_error(keys.target(), e))?;
             let telemetry_key = keys
                 .telemetry(node)
                 .map_err(|e| declare_error("telemetry key", e))?;
-            let telemetry = self
-                .session
-                .declare_publisher(telemetry_key.clone())
-                .encoding(Encoding::from(MessageKind::Telemetry.encoding()))
-                .wait()
-                .map_err(|e| declare_error(telemetry_key, e))?;
+            let telemetry =
+                StreamPublisher::<Telemetry>::declare_blocking(&self.session, &telemetry_key)
+                    .map_err(|e| declare_error(telemetry_key, e))?;
             let alive_key = keys
                 .alive(node)
                 .map_err(|e| declare_error("alive key", e))?;
@@ -390,7 +383,7 @@ impl Worker {
             Ok(estimate) => {
                 served.state.count("frames_processed");
                 served.processed_since_tick += 1;
-                if let Err(err) = served.target.put(wire::encode(&estimate)).wait() {
+                if let Err(err) = served.target.put_blocking(&estimate) {
                     tracing::warn!(robot = robot_id, "publishing the estimate: {err}");
                     served.state.count("estimates_unpublished");
                 }
@@ -485,7 +478,7 @@ impl Worker {
                 counters,
                 gauges,
             };
-            if let Err(err) = served.telemetry.put(wire::encode(&telemetry)).wait() {
+            if let Err(err) = served.telemetry.put_blocking(&telemetry) {
                 tracing::debug!(robot = robot_id, "publishing telemetry: {err}");
             }
         }

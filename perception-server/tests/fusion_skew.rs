@@ -60,6 +60,7 @@ fn a_known_skew_is_corrected_for_a_walking_target() {
         rectification: None,
         fusion: FusionConfig::default(),
         ident: IdentConfig::default(),
+        fast_path: None,
     };
     let start = Placement::at_bearing(&rig, 3.0, 0.12);
     // Template from a still frame.

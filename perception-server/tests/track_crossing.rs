@@ -58,6 +58,7 @@ fn a_look_alike_crossing_in_front_is_coasted_through_and_the_track_returns_to_th
         rectification: None,
         fusion: FusionConfig::default(),
         ident: IdentConfig::default(),
+        fast_path: None,
     };
     let mut robot = RobotState::new("r1", None, &TrackConfig::default());
     let target_at = Placement::at_bearing(&rig, 3.0, 0.04);

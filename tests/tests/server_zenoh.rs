@@ -138,6 +138,17 @@ fn frame(robot: &Robot, sequence: u64) -> StereoFrame {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_server_process_answers_two_robots_with_ranges_that_match_their_scenes() {
+    serve_two_robots(false).await;
+}
+
+/// The same bounds with `[server] fast_path = true`: the right view runs on
+/// the crop around the left target's epipolar band.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_fast_path_server_answers_with_the_same_range_bounds() {
+    serve_two_robots(true).await;
+}
+
+async fn serve_two_robots(fast_path: bool) {
     let missing = missing_inputs();
     if !missing.is_empty() {
         eprintln!("SKIP server_zenoh: missing {missing:?} (run `bash deploy/setup.sh`)");
@@ -158,7 +169,7 @@ async fn the_server_process_answers_two_robots_with_ranges_that_match_their_scen
     std::fs::write(
         &config_path,
         format!(
-            "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
+            "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\nfast_path = {fast_path}\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
         ),
     )
     .expect("write config");

@@ -602,6 +602,7 @@ pub fn run(args: Args) -> Result<()> {
         rectification: None,
         fusion: FusionConfig::default(),
         ident: IdentConfig::default(),
+        fast_path: None,
     };
     let mut crops = CropDetector::new(&pose_config, FastPathConfig::default())?;
 

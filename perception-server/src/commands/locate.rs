@@ -107,6 +107,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ..FusionConfig::default()
         },
         ident: IdentConfig::default(),
+        fast_path: None,
     };
     let mut timings = StageTimings::default();
     let measured = perception

@@ -49,6 +49,10 @@ pub struct ServerSection {
     pub calibration: Option<PathBuf>,
     /// Telemetry period, seconds.
     pub telemetry_period_s: f64,
+    /// Run the right view on a crop around the left target's epipolar band
+    /// (range limits from `[fusion]`); off by default until measured on
+    /// real robot runs (docs/performance.md).
+    pub fast_path: bool,
 }
 
 impl Default for ServerSection {
@@ -61,6 +65,7 @@ impl Default for ServerSection {
             templates: BTreeMap::new(),
             calibration: None,
             telemetry_period_s: 1.0,
+            fast_path: false,
         }
     }
 }

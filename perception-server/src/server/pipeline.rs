@@ -21,6 +21,7 @@ use sf_shared::wire::{
 };
 
 use crate::calib::Rectification;
+use crate::fastpath::{self, CropDetector};
 use crate::fusion::refine::refine_right;
 use crate::fusion::skew::{correct_right_view, shifted, ImageMotion, SkewStats};
 use crate::fusion::{
@@ -323,6 +324,10 @@ pub struct Perception {
     pub fusion: FusionConfig,
     /// Identification settings for enrolment.
     pub ident: IdentConfig,
+    /// The fast path (`[server] fast_path`): the right view runs on a crop
+    /// around the epipolar band of the left target, the full view when the
+    /// target is not found on the left (docs/performance.md).
+    pub fast_path: Option<CropDetector>,
 }
 
 impl Perception {
@@ -377,7 +382,21 @@ impl Perception {
         };
 
         let velocity = robot.motion.velocity_px_per_s(capture_ns);
-        let measured = self.measure(template, &left, &right, skew_ns, velocity, &mut timings)?;
+        let measured = match self.fast_path.take() {
+            Some(mut crops) => {
+                let result = fastpath::measure_fast(
+                    self,
+                    &mut crops,
+                    template,
+                    (&left, &right),
+                    (skew_ns, velocity),
+                    &mut timings,
+                );
+                self.fast_path = Some(crops);
+                result?.0
+            }
+            None => self.measure(template, &left, &right, skew_ns, velocity, &mut timings)?,
+        };
         let (left_identity, association) = (measured.left, measured.association);
 
         let start = Instant::now();

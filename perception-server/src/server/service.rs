@@ -38,6 +38,7 @@ use zenoh::{Session, Wait};
 use super::config::ServerConfig;
 use super::pipeline::{EnrolReply, Perception, RobotState};
 use crate::calib::{CalibError, StereoCalibration};
+use crate::fastpath::{CropDetector, FastPathConfig, FastPathError};
 use crate::pose::pipeline::{PoseError, PosePipeline};
 
 /// The key of the enrolment queryable of a robot: `follow/<robot>/enroll`.
@@ -72,6 +73,9 @@ pub enum ServiceError {
     /// The pose network did not load.
     #[error(transparent)]
     Pose(#[from] PoseError),
+    /// The fast path could not be set up.
+    #[error(transparent)]
+    FastPath(#[from] FastPathError),
     /// The calibration file.
     #[error("calibration: {0}")]
     Calibration(#[from] CalibError),
@@ -495,12 +499,23 @@ fn perception(config: &ServerConfig) -> Result<Perception, ServiceError> {
         }
         None => (config.rig.pinhole(), None),
     };
+    let fast_path = if config.server.fast_path {
+        let crop = FastPathConfig {
+            min_range_m: config.fusion.min_range_m,
+            max_range_m: config.fusion.max_range_m,
+            ..FastPathConfig::default()
+        };
+        Some(CropDetector::new(&config.pose, crop)?)
+    } else {
+        None
+    };
     Ok(Perception {
         pose,
         rig,
         rectification,
         fusion: config.fusion.clone(),
         ident: config.ident.clone(),
+        fast_path,
     })
 }
 

@@ -39,10 +39,10 @@ use crate::ident::Template;
 use crate::pose::pipeline::{Detection, PoseConfig, PoseError, PosePipeline};
 use crate::pose::Person;
 use crate::server::pipeline::{
-    decode_jpeg, fuse_views, fusion_for, identify_view, refusal_counter, FrameError, Measured,
+    decode_jpeg, fuse_views, fusion_for, identify_view, observations_of, FrameError, Measured,
     Perception, RobotState,
 };
-use crate::track::{FrameObservations, Observation, TrackEstimate};
+use crate::track::TrackEstimate;
 
 /// Settings of the crop.
 #[derive(Debug, Clone, PartialEq)]
@@ -472,27 +472,8 @@ pub fn process_fast(
         &mut timings,
     )?;
     let start = Instant::now();
-    let observations = match &measured.association {
-        Ok(association) => FrameObservations {
-            candidates: association
-                .targets
-                .iter()
-                .map(|t| Observation {
-                    range_m: t.measurement.range_m,
-                    bearing_rad: t.measurement.bearing_rad,
-                    sigma_range_m: t.measurement.sigma_range_m,
-                    sigma_bearing_rad: t.measurement.sigma_bearing_rad,
-                    similarity: t.similarity,
-                    method: t.measurement.method.wire(),
-                })
-                .collect(),
-            ambiguous: association.ambiguous,
-        },
-        Err(err) => {
-            robot.count(refusal_counter(err));
-            FrameObservations::default()
-        }
-    };
+    let observations = observations_of(&measured.association, robot);
+
     let track = robot.tracker.update(frame.capture_ns(), &observations);
     timings.tracking_ms = ms_since(start);
     timings.total_ms = ms_since(received);

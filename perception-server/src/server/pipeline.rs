@@ -400,27 +400,7 @@ impl Perception {
         let (left_identity, association) = (measured.left, measured.association);
 
         let start = Instant::now();
-        let observations = match &association {
-            Ok(association) => FrameObservations {
-                candidates: association
-                    .targets
-                    .iter()
-                    .map(|t| Observation {
-                        range_m: t.measurement.range_m,
-                        bearing_rad: t.measurement.bearing_rad,
-                        sigma_range_m: t.measurement.sigma_range_m,
-                        sigma_bearing_rad: t.measurement.sigma_bearing_rad,
-                        similarity: t.similarity,
-                        method: t.measurement.method.wire(),
-                    })
-                    .collect(),
-                ambiguous: association.ambiguous,
-            },
-            Err(err) => {
-                robot.count(refusal_counter(err));
-                FrameObservations::default()
-            }
-        };
+        let observations = observations_of(&association, robot);
         let track = robot.tracker.update(capture_ns, &observations);
         timings.tracking_ms = ms_since(start);
 
@@ -656,6 +636,35 @@ fn estimate_message(
     };
     robot.last_estimate = Some(estimate.clone());
     estimate
+}
+
+/// What the tracker sees of one frame: every associated target, or nothing
+/// (the refusal counted) when the views could not be associated.
+pub fn observations_of(
+    association: &Result<Association, FusionError>,
+    robot: &mut RobotState,
+) -> FrameObservations {
+    match association {
+        Ok(association) => FrameObservations {
+            candidates: association
+                .targets
+                .iter()
+                .map(|t| Observation {
+                    range_m: t.measurement.range_m,
+                    bearing_rad: t.measurement.bearing_rad,
+                    sigma_range_m: t.measurement.sigma_range_m,
+                    sigma_bearing_rad: t.measurement.sigma_bearing_rad,
+                    similarity: t.similarity,
+                    method: t.measurement.method.wire(),
+                })
+                .collect(),
+            ambiguous: association.ambiguous,
+        },
+        Err(err) => {
+            robot.count(refusal_counter(err));
+            FrameObservations::default()
+        }
+    }
 }
 
 #[cfg(test)]

@@ -34,6 +34,12 @@ enum Command {
     Run(commands::run::Args),
     /// Per-stage benchmark against the peer pipeline.
     Bench(commands::bench::Args),
+    /// Record zenoh keys to an MCAP file (opens in Foxglove).
+    Record(commands::record::Args),
+    /// Feed a recorded run's stereo frames through the pipeline again.
+    Replay(commands::replay::Args),
+    /// Draw the distance-time plot of a recorded run.
+    Report(commands::report::Args),
 }
 
 fn main() -> ExitCode {
@@ -58,6 +64,9 @@ fn main() -> ExitCode {
         Command::Calibrate(args) => ("calibrate", commands::calibrate::run(args)),
         Command::Run(args) => ("run", commands::run::run(args)),
         Command::Bench(args) => ("bench", commands::bench::run(args)),
+        Command::Record(args) => ("record", commands::record::run(args)),
+        Command::Replay(args) => ("replay", commands::replay::run(args)),
+        Command::Report(args) => ("report", commands::report::run(args)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

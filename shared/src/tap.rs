@@ -13,13 +13,18 @@
 //! the images stay on the binary stream, so a mirror line is a few hundred
 //! bytes however large the frames are. Non-finite floats become `null`
 //! (JSON has no NaN).
+//!
+//! The one way back is for commands: an operator with a generic tool puts
+//! the JSON view of a [`Command`] on the command key itself
+//! (`zenoh put -k follow/<r>/cmd -v '{...}'`), and [`decode_command`] reads
+//! either form there ([`command_from_json`] for the JSON one).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Map, Value};
 
 use crate::wire::{
-    AnyMessage, Command, MessageKind, RobotStatus, StereoFrame, StereoImages, TargetEstimate,
-    Telemetry, WireMessage, SCHEMA_VERSION,
+    self, AnyMessage, Command, CommandAction, MessageKind, RobotStatus, StereoFrame, StereoImages,
+    TargetEstimate, Telemetry, WireError, WireMessage, MAGIC, SCHEMA_VERSION,
 };
 
 /// A message that has a JSON view.
@@ -112,10 +117,189 @@ impl JsonView for Telemetry {
     }
 }
 
+/// Why a command payload was refused.
+#[derive(Debug, PartialEq, Eq, thiserror::Error)]
+pub enum TapError {
+    /// A binary payload (it starts with the `SFLW` magic) that does not decode.
+    #[error("binary command refused: {0}")]
+    Wire(#[from] WireError),
+    /// Neither our envelope nor a JSON object.
+    #[error(
+        "command payload is neither the SFLW envelope nor a JSON object (first bytes {start:02x?}, encoding {encoding:?})"
+    )]
+    UnknownForm {
+        /// The payload's first bytes (at most 8).
+        start: Vec<u8>,
+        /// The zenoh encoding it came with.
+        encoding: String,
+    },
+    /// Not valid JSON (or not UTF-8).
+    #[error("command JSON does not parse: {detail}")]
+    NotJson {
+        /// serde_json's message, with line and column.
+        detail: String,
+    },
+    /// Valid JSON, but not an object.
+    #[error("command JSON must be an object, got {found}")]
+    NotAnObject {
+        /// The JSON type found (`array`, `string`, ...).
+        found: &'static str,
+    },
+    /// The view of another message.
+    #[error("command JSON has \"kind\": {found}, expected \"Command\"")]
+    WrongKind {
+        /// The `kind` value found, as JSON.
+        found: String,
+    },
+    /// Written for another schema revision.
+    #[error("command JSON has \"schema_version\": {found}, this build speaks {SCHEMA_VERSION}")]
+    WrongSchemaVersion {
+        /// The `schema_version` value found, as JSON.
+        found: String,
+    },
+    /// A field is missing, unknown, or of the wrong type, or the action is not one we know.
+    #[error("command JSON refused: {detail} (expected {COMMAND_JSON_SHAPE})")]
+    BadCommand {
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+/// The shape [`command_from_json`] accepts, for error messages and docs.
+pub const COMMAND_JSON_SHAPE: &str = r#"{"kind":"Command","schema_version":1,"robot_id":"<robot>","operator":"<who>","issued_ns":<ns since epoch>,"action":"start_following"|"stop_following"|"e_stop"|"clear_e_stop"|{"enroll_target":{"person_index":<n>|null}}} (kind and schema_version optional)"#;
+
+/// The fields of a command's JSON view, strictly: nothing unknown, nothing missing.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CommandJson {
+    robot_id: String,
+    operator: String,
+    issued_ns: u64,
+    action: Value,
+}
+
+/// The action's JSON, strictly. `CommandAction` itself tolerates unknown
+/// fields inside `enroll_target` (and must keep its serde shape for bincode),
+/// so the strict twin lives here.
+#[derive(Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+enum ActionJson {
+    StartFollowing,
+    StopFollowing,
+    EnrollTarget {
+        #[serde(default)]
+        person_index: Option<u32>,
+    },
+    EStop,
+    ClearEStop,
+}
+
+impl From<ActionJson> for CommandAction {
+    fn from(action: ActionJson) -> Self {
+        match action {
+            ActionJson::StartFollowing => CommandAction::StartFollowing,
+            ActionJson::StopFollowing => CommandAction::StopFollowing,
+            ActionJson::EnrollTarget { person_index } => {
+                CommandAction::EnrollTarget { person_index }
+            }
+            ActionJson::EStop => CommandAction::EStop,
+            ActionJson::ClearEStop => CommandAction::ClearEStop,
+        }
+    }
+}
+
+fn json_type(value: &Value) -> &'static str {
+    match value {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
+}
+
+/// A [`Command`] from its JSON view (the inverse of [`JsonView::json_view`]).
+///
+/// Strict: `robot_id`, `operator`, `issued_ns` (ns since the Unix epoch, an
+/// unsigned integer) and `action` must all be there and nothing else, except
+/// `kind` (must be `"Command"`) and `schema_version` (must be this build's),
+/// which may be left out. `action` is named as the view prints it:
+/// `"stop_following"`, `{"enroll_target":{"person_index":2}}`, ...
+pub fn command_from_json(bytes: &[u8]) -> Result<Command, TapError> {
+    let value: Value = serde_json::from_slice(bytes).map_err(|e| TapError::NotJson {
+        detail: e.to_string(),
+    })?;
+    let Value::Object(mut object) = value else {
+        return Err(TapError::NotAnObject {
+            found: json_type(&value),
+        });
+    };
+    if let Some(kind) = object.remove("kind") {
+        if kind != Value::String(Command::KIND.name().into()) {
+            return Err(TapError::WrongKind {
+                found: kind.to_string(),
+            });
+        }
+    }
+    if let Some(version) = object.remove("schema_version") {
+        if version.as_u64() != Some(u64::from(SCHEMA_VERSION)) {
+            return Err(TapError::WrongSchemaVersion {
+                found: version.to_string(),
+            });
+        }
+    }
+    let fields: CommandJson =
+        serde_json::from_value(Value::Object(object)).map_err(|e| TapError::BadCommand {
+            detail: e.to_string(),
+        })?;
+    let action: ActionJson =
+        serde_json::from_value(fields.action).map_err(|e| TapError::BadCommand {
+            detail: format!("action: {e}"),
+        })?;
+    Ok(Command {
+        robot_id: fields.robot_id,
+        operator: fields.operator,
+        issued_ns: fields.issued_ns,
+        action: action.into(),
+    })
+}
+
+/// Which form a command payload came in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandForm {
+    /// bincode in the `SFLW` envelope (our nodes, `StreamPublisher`).
+    Binary,
+    /// The JSON view (an operator's generic tool).
+    Json,
+}
+
+/// A command payload from the command key in either form.
+///
+/// The form is decided by the bytes, not by `encoding` (used only in the
+/// error): a payload starting with the `SFLW` magic is our envelope and
+/// decodes strictly as one (a wrong kind or version is refused, never
+/// retried as JSON); one whose first non-blank byte is `{` is JSON. Generic
+/// tools rarely set an encoding (zenoh-cli 0.7's `put` sends `zenoh/bytes`),
+/// so the encoding cannot decide.
+pub fn decode_command(payload: &[u8], encoding: &str) -> Result<(Command, CommandForm), TapError> {
+    if payload.starts_with(&MAGIC) {
+        return Ok((wire::decode::<Command>(payload)?, CommandForm::Binary));
+    }
+    let first = payload.iter().find(|b| !b.is_ascii_whitespace());
+    if first == Some(&b'{') {
+        return Ok((command_from_json(payload)?, CommandForm::Json));
+    }
+    Err(TapError::UnknownForm {
+        start: payload.iter().take(8).copied().collect(),
+        encoding: encoding.to_string(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wire::{CameraSettings, CommandAction, RangeMethod, StageTimings, TrackState};
+    use crate::wire::{CameraSettings, RangeMethod, StageTimings, TrackState};
 
     fn frame(images: StereoImages) -> StereoFrame {
         StereoFrame {
@@ -199,5 +383,219 @@ mod tests {
         .json_view();
         assert_eq!(view["kind"], "Command");
         assert_eq!(view["action"]["enroll_target"]["person_index"], 2);
+    }
+
+    fn every_command() -> Vec<Command> {
+        [
+            CommandAction::StartFollowing,
+            CommandAction::StopFollowing,
+            CommandAction::EnrollTarget { person_index: None },
+            CommandAction::EnrollTarget {
+                person_index: Some(3),
+            },
+            CommandAction::EStop,
+            CommandAction::ClearEStop,
+        ]
+        .into_iter()
+        .enumerate()
+        .map(|(i, action)| Command {
+            robot_id: "p3at-1".into(),
+            operator: "alice".into(),
+            issued_ns: 1_700_000_000_000_000_000 + i as u64,
+            action,
+        })
+        .collect()
+    }
+
+    #[test]
+    fn every_command_view_parses_back_to_the_command() {
+        for command in every_command() {
+            let text = command.json_view().to_string();
+            assert_eq!(
+                command_from_json(text.as_bytes()).as_ref(),
+                Ok(&command),
+                "{text}"
+            );
+            assert_eq!(
+                decode_command(text.as_bytes(), "zenoh/bytes"),
+                Ok((command.clone(), CommandForm::Json))
+            );
+            assert_eq!(
+                decode_command(&wire::encode(&command), "application/x-bincode;Command/v1"),
+                Ok((command, CommandForm::Binary))
+            );
+        }
+    }
+
+    #[test]
+    fn an_operators_hand_written_command_parses_without_kind_and_version() {
+        let text =
+            br#"  {"robot_id":"p3at-1","operator":"bob","issued_ns":5,"action":"stop_following"}"#;
+        let (command, form) = decode_command(text, "text/plain").expect("parses");
+        assert_eq!(form, CommandForm::Json);
+        assert_eq!(command.action, CommandAction::StopFollowing);
+        assert_eq!(command.operator, "bob");
+        let enrol =
+            br#"{"robot_id":"r","operator":"o","issued_ns":1,"action":{"enroll_target":{}}}"#;
+        assert_eq!(
+            command_from_json(enrol).map(|c| c.action),
+            Ok(CommandAction::EnrollTarget { person_index: None })
+        );
+    }
+
+    fn refusal(text: &str) -> TapError {
+        command_from_json(text.as_bytes()).expect_err(text)
+    }
+
+    #[test]
+    fn missing_unknown_and_mistyped_fields_are_refused_with_their_name() {
+        let cases = [
+            (
+                r#"{"operator":"o","issued_ns":1,"action":"e_stop"}"#,
+                "robot_id",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","action":"e_stop"}"#,
+                "issued_ns",
+            ),
+            (r#"{"robot_id":"r","operator":"o","issued_ns":1}"#, "action"),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":1,"action":"e_stop","speed":2}"#,
+                "speed",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":-1,"action":"e_stop"}"#,
+                "-1",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":1.5,"action":"e_stop"}"#,
+                "1.5",
+            ),
+            (
+                r#"{"robot_id":7,"operator":"o","issued_ns":1,"action":"e_stop"}"#,
+                "7",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":1,"action":"StopFollowing"}"#,
+                "StopFollowing",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":1,"action":"self_destruct"}"#,
+                "self_destruct",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":1,"action":{"enroll_target":{"person":2}}}"#,
+                "person",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":1,"action":{"enroll_target":{"person_index":-2}}}"#,
+                "-2",
+            ),
+            (
+                r#"{"robot_id":"r","operator":"o","issued_ns":1,"action":{"e_stop":null,"start_following":null}}"#,
+                "action",
+            ),
+        ];
+        for (text, named) in cases {
+            let err = refusal(text);
+            assert!(
+                matches!(err, TapError::BadCommand { .. }),
+                "{text}: {err:?}"
+            );
+            let message = err.to_string();
+            assert!(
+                message.contains(named),
+                "{text}: {message} does not name {named}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_foreign_kind_or_version_is_refused() {
+        let view = |kind: &str, version: &str| {
+            format!(
+                r#"{{"kind":{kind},"schema_version":{version},"robot_id":"r","operator":"o","issued_ns":1,"action":"e_stop"}}"#
+            )
+        };
+        assert!(matches!(
+            refusal(&view(r#""TargetEstimate""#, "1")),
+            TapError::WrongKind { found } if found == r#""TargetEstimate""#
+        ));
+        assert!(matches!(
+            refusal(&view("null", "1")),
+            TapError::WrongKind { .. }
+        ));
+        assert!(matches!(
+            refusal(&view(r#""Command""#, "99")),
+            TapError::WrongSchemaVersion { found } if found == "99"
+        ));
+        assert!(matches!(
+            refusal(&view(r#""Command""#, r#""1""#)),
+            TapError::WrongSchemaVersion { .. }
+        ));
+    }
+
+    #[test]
+    fn garbage_is_refused_not_panicked_on() {
+        assert!(matches!(refusal(""), TapError::NotJson { .. }));
+        assert!(matches!(refusal("{"), TapError::NotJson { .. }));
+        assert!(matches!(
+            refusal(r#"{"robot_id":"r"} trailing"#),
+            TapError::NotJson { .. }
+        ));
+        assert!(matches!(
+            command_from_json(&[0xFF, 0xFE, b'{']),
+            Err(TapError::NotJson { .. })
+        ));
+        assert_eq!(
+            refusal("[1,2]"),
+            TapError::NotAnObject { found: "an array" }
+        );
+        assert_eq!(
+            refusal(r#""stop""#),
+            TapError::NotAnObject { found: "a string" }
+        );
+        assert_eq!(refusal("null"), TapError::NotAnObject { found: "null" });
+        assert!(matches!(
+            decode_command(b"stop please", "text/plain"),
+            Err(TapError::UnknownForm { start, encoding }) if start == b"stop ple" && encoding == "text/plain"
+        ));
+        assert!(matches!(
+            decode_command(b"", "zenoh/bytes"),
+            Err(TapError::UnknownForm { .. })
+        ));
+        let deep = "[".repeat(100_000);
+        assert!(matches!(refusal(&deep), TapError::NotJson { .. }));
+    }
+
+    #[test]
+    fn a_bad_envelope_stays_a_wire_error() {
+        let command = &every_command()[0];
+        let mut bytes = wire::encode(command);
+        bytes.truncate(bytes.len() - 1);
+        assert!(matches!(
+            decode_command(&bytes, "application/x-bincode;Command/v1"),
+            Err(TapError::Wire(WireError::Truncated { .. }))
+        ));
+        let status_bytes = wire::encode(&Telemetry::default());
+        assert!(matches!(
+            decode_command(&status_bytes, "application/x-bincode;Telemetry/v1"),
+            Err(TapError::Wire(WireError::WrongKind { .. }))
+        ));
+        // The magic alone decides: an envelope never falls back to JSON.
+        let mut envelope_then_json = MAGIC.to_vec();
+        envelope_then_json.extend_from_slice(br#"{"robot_id":"r"}"#);
+        assert!(matches!(
+            decode_command(&envelope_then_json, "application/json"),
+            Err(TapError::Wire(_))
+        ));
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..256)) {
+            let _ = decode_command(&bytes, "zenoh/bytes");
+            let _ = command_from_json(&bytes);
+        }
     }
 }

@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Makes the TLS material of a stereo-follow deployment with the openssl CLI:
 # one private CA and, signed by it, one certificate per role. zenoh's access
-# control (deploy/zenoh/secure/router.json5) keys on the certificate's
-# common name, so the CN *is* the role:
+# control (deploy/zenoh/secure/router.json5, written by make-acl.sh) keys on
+# the certificate's common name, so the CN *is* the role:
 #
 #   router             the zenohd (or in-process) router every node dials
-#   robot-agent        robots: may publish frames/status, receive targets/commands
+#   robot-agent-<id>   robot <id> only: may publish its frames/status, receive its
+#                      targets/commands (one per robot: make-certs.sh DIR robot-agent-p3at-1)
 #   perception-server  servers: may publish targets, receive frames
 #   operator           operators and taps: may send commands, see everything
 #
@@ -14,7 +15,9 @@
 #   --san     extra subjectAltNames for every certificate, e.g.
 #             --san 'DNS:robot1.lan,IP:192.168.1.10' (the address a node
 #             dials must be in the listening node's certificate)
-#   CN ...    the certificates to make; default: the four roles above
+#   CN ...    the certificates to make; default: router, perception-server,
+#             operator and robot-agent-p3at-1, robot-agent-p3at-2 (the fleet
+#             of the shipped router.json5)
 # An existing CA in OUT_DIR is reused, so more certificates (another operator)
 # can be added later; an existing certificate is never overwritten.
 # Keys are ECDSA P-256 in PKCS#8; certificates are valid for 825 days.
@@ -34,7 +37,7 @@ while [[ $# -gt 0 ]]; do
     *) [[ $1 =~ ^[A-Za-z0-9._-]+$ ]] || die "bad common name '$1'"; names+=("$1"); shift ;;
   esac
 done
-[[ ${#names[@]} -gt 0 ]] || names=(router robot-agent perception-server operator)
+[[ ${#names[@]} -gt 0 ]] || names=(router perception-server operator robot-agent-p3at-1 robot-agent-p3at-2)
 
 mkdir -p "$out"
 chmod 0700 "$out"

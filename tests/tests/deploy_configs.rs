@@ -163,6 +163,89 @@ fn the_secure_router_demands_client_certificates_and_denies_by_default() {
     );
 }
 
+/// The fleet deploy/zenoh/secure/router.json5 is generated for (its header says so).
+const DOCUMENTED_FLEET: [&str; 2] = ["p3at-1", "p3at-2"];
+
+#[test]
+fn the_shipped_secure_router_is_make_acl_output_for_the_documented_fleet() {
+    let output = std::process::Command::new("bash")
+        .arg(workspace_root().join("deploy/zenoh/secure/make-acl.sh"))
+        .args(DOCUMENTED_FLEET)
+        .output()
+        .expect("run make-acl.sh");
+    assert!(
+        output.status.success(),
+        "make-acl.sh failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let shipped = std::fs::read_to_string(deploy_config("secure/router.json5"))
+        .expect("read secure/router.json5");
+    assert!(
+        String::from_utf8_lossy(&output.stdout) == shipped,
+        "deploy/zenoh/secure/router.json5 differs from `make-acl.sh {}`: rerun it with -o",
+        DOCUMENTED_FLEET.join(" ")
+    );
+}
+
+#[test]
+fn each_robot_certificate_may_put_and_receive_only_its_own_robots_keys() {
+    let router = secure("router.json5");
+    let rules = json(&router, "access_control/rules");
+    let rules = rules.as_array().expect("rules is a list");
+    let policies = json(&router, "access_control/policies");
+    let subjects = json(&router, "access_control/subjects");
+    for robot in DOCUMENTED_FLEET {
+        let subject = format!("robot-{robot}");
+        assert!(
+            subjects
+                .as_array()
+                .into_iter()
+                .flatten()
+                .any(|s| s["id"] == subject
+                    && s["cert_common_names"]
+                        == serde_json::json!([format!("robot-agent-{robot}")])),
+            "no subject {subject} for CN robot-agent-{robot}"
+        );
+        let policy = policies
+            .as_array()
+            .into_iter()
+            .flatten()
+            .find(|p| p["subjects"] == serde_json::json!([subject]))
+            .unwrap_or_else(|| panic!("no policy for {subject}"));
+        for rule_id in policy["rules"].as_array().expect("policy rules") {
+            let rule = rules
+                .iter()
+                .find(|r| &r["id"] == rule_id)
+                .unwrap_or_else(|| panic!("policy names a missing rule {rule_id}"));
+            // Data rules: puts either way, or declaring liveliness tokens. The
+            // shared declaration rules (seeing who subscribes or lives) are not.
+            let has = |field: &str, what: &str| {
+                rule[field]
+                    .as_array()
+                    .is_some_and(|list| list.iter().any(|v| v == what))
+            };
+            let moves_data = has("messages", "put")
+                || has("messages", "delete")
+                || (has("messages", "liveliness_token") && has("flows", "ingress"));
+            if !moves_data {
+                continue;
+            }
+            for key in rule["key_exprs"].as_array().expect("key_exprs") {
+                let key = key.as_str().expect("key is a string");
+                assert!(
+                    key.starts_with(&format!("follow/{robot}/")),
+                    "{subject}'s rule {rule_id} puts or receives {key}, outside follow/{robot}/"
+                );
+            }
+        }
+    }
+    // The old role-wide robot certificate is gone.
+    assert!(
+        !subjects.to_string().contains(r#""robot-agent""#),
+        "a role-wide robot-agent CN is still accepted: {subjects}"
+    );
+}
+
 #[test]
 fn every_secure_client_dials_the_router_over_tls_with_its_own_certificate() {
     for (name, cn) in [

@@ -2,11 +2,9 @@
 //! odometry and safety flags. [`PioneerHandle`] (the ARCOS driver thread) is
 //! the real implementation.
 
-use std::time::Instant;
-
-use sf_shared::unix_time_ns;
 use sf_shared::wire::{ControllerState, Pose2D, RobotStatus, Twist2D};
 
+use super::clock::Clock;
 use crate::control::BaseFeedback;
 use crate::pioneer::{PioneerHandle, PioneerStatus};
 
@@ -30,25 +28,23 @@ pub trait MobileBase: Send {
     fn set_velocity(&mut self, command: Twist2D);
     /// Powers the motors on or off.
     fn enable_motors(&mut self, on: bool);
-    /// The latest odometry and flags.
-    fn report(&mut self) -> BaseReport;
-    /// The wire status message, for publishing.
-    fn robot_status(&mut self, robot_id: &str, controller: ControllerState) -> RobotStatus;
+    /// The latest odometry and flags, stamped by `clock`.
+    fn report(&mut self, clock: &Clock) -> BaseReport;
+    /// The wire status message stamped `stamp_ns`, for publishing.
+    fn robot_status(
+        &mut self,
+        robot_id: &str,
+        controller: ControllerState,
+        stamp_ns: u64,
+    ) -> RobotStatus;
 }
 
-/// The unix time at which `at` happened, from the offset between clocks now.
-fn unix_ns_of(at: Instant) -> u64 {
-    let now_ns = unix_time_ns();
-    let ago = Instant::now().saturating_duration_since(at);
-    now_ns.saturating_sub(u64::try_from(ago.as_nanos()).unwrap_or(u64::MAX))
-}
-
-/// Converts a driver status into controller feedback.
-pub fn feedback_of(status: &PioneerStatus) -> Option<BaseFeedback> {
+/// Converts a driver status into controller feedback, stamped by `clock`.
+pub fn feedback_of(status: &PioneerStatus, clock: &Clock) -> Option<BaseFeedback> {
     if !status.link_up {
         return None;
     }
-    let stamp_ns = status.last_sip_at.map(unix_ns_of)?;
+    let stamp_ns = status.last_sip_at.map(|at| clock.ns_of(at))?;
     Some(BaseFeedback {
         stamp_ns,
         pose: Pose2D {
@@ -89,19 +85,24 @@ impl MobileBase for PioneerHandle {
         PioneerHandle::enable_motors(self, on);
     }
 
-    fn report(&mut self) -> BaseReport {
+    fn report(&mut self, clock: &Clock) -> BaseReport {
         let status = self.status();
         BaseReport {
             link_up: status.link_up,
-            feedback: feedback_of(&status),
+            feedback: feedback_of(&status, clock),
             sample_count: status.sips,
             last_error: status.last_error.clone(),
         }
     }
 
-    fn robot_status(&mut self, robot_id: &str, controller: ControllerState) -> RobotStatus {
+    fn robot_status(
+        &mut self,
+        robot_id: &str,
+        controller: ControllerState,
+        stamp_ns: u64,
+    ) -> RobotStatus {
         self.status()
-            .to_robot_status(robot_id, unix_time_ns(), controller)
+            .to_robot_status(robot_id, stamp_ns, controller)
     }
 }
 
@@ -109,6 +110,8 @@ impl MobileBase for PioneerHandle {
 mod tests {
     use super::*;
     use crate::arcos::OdomPose;
+    use sf_shared::unix_time_ns;
+    use std::time::Instant;
 
     #[test]
     fn feedback_converts_units_and_needs_a_link() {
@@ -126,13 +129,13 @@ mod tests {
             front_bumpers: 1,
             ..PioneerStatus::default()
         };
-        let fb = feedback_of(&status).expect("link up");
+        let fb = feedback_of(&status, &Clock::Wall).expect("link up");
         assert_eq!(fb.pose.x_m, 1.5);
         assert!((fb.pose.theta_rad - (0.1 + std::f64::consts::TAU)).abs() < 1e-12);
         assert_eq!(fb.velocity.linear_m_per_s, 0.3);
         assert_eq!(fb.bumpers, 1);
         assert!(fb.stamp_ns.abs_diff(unix_time_ns()) < 1_000_000_000);
         status.link_up = false;
-        assert!(feedback_of(&status).is_none());
+        assert!(feedback_of(&status, &Clock::Wall).is_none());
     }
 }

@@ -12,11 +12,16 @@
 //! command for another robot, an estimate that makes no sense are counted,
 //! logged and dropped. The base's own driver thread reconnects a lost serial
 //! link; until it is back the controller holds a safety stop.
+//!
+//! Time comes from a [`Clock`]: the wall clock on a robot, the simulation's
+//! virtual clock in lock-step simulation ([`run_agent_with`]).
 
 pub mod base;
+pub mod clock;
 pub mod config;
 pub mod run;
 
 pub use base::{BaseReport, MobileBase};
+pub use clock::Clock;
 pub use config::{AgentConfig, AgentSettings};
-pub use run::{run_agent, AgentError, AgentSummary};
+pub use run::{run_agent, run_agent_with, AgentError, AgentOptions, AgentSummary};

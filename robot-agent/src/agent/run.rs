@@ -13,8 +13,9 @@ use zenoh::handlers::RingChannel;
 use zenoh::sample::{Sample, SampleKind};
 
 use super::base::MobileBase;
+use super::clock::Clock;
 use super::config::{AgentConfig, NODE_NAME};
-use crate::capture::stream::{Streamer, ZenohFrameSink};
+use crate::capture::stream::{FrameSink, Streamer, ZenohFrameSink};
 use crate::capture::{CaptureStats, StereoSource};
 use crate::control::controller::{CommandOutcome, ControlOutput, ControllerStats};
 use crate::control::FollowController;
@@ -52,6 +53,47 @@ pub struct AgentSummary {
     pub counters: BTreeMap<String, u64>,
     /// The controller state at the end.
     pub final_state: Option<ControllerState>,
+}
+
+/// Wraps the camera frames' sink (fault injection in simulation).
+pub type SinkWrapper = Box<dyn FnOnce(Box<dyn FrameSink>) -> Box<dyn FrameSink> + Send>;
+
+/// Told the capture time of each estimate once the controller has taken it.
+pub type EstimateHook = Box<dyn FnMut(u64) + Send>;
+
+/// How the agent runs beyond its configuration; the default is the robot's
+/// (wall clock, nothing hooked in).
+#[derive(Default)]
+pub struct AgentOptions {
+    /// Where `now` comes from.
+    pub clock: Clock,
+    /// Called after each control tick that took estimates, with the newest
+    /// capture time among them: a lock-step simulation releases its next
+    /// frame (and resumes its clock) here, so the estimate has acted on the
+    /// controller before virtual time moves on. The control ticks are then
+    /// re-phased to start one period after this point, so they fall at the
+    /// same virtual times on every run.
+    pub on_estimate_applied: Option<EstimateHook>,
+    /// Follow as soon as the perception server answers with a template
+    /// loaded (a StartFollowing applied in-process, as if an operator sent it).
+    pub follow_when_answered: bool,
+    /// Wraps the sink the camera frames go to.
+    pub frame_sink: Option<SinkWrapper>,
+    /// Stop once a finite camera source has ended (a simulated scenario's
+    /// last frame); otherwise only `shutdown` stops the agent.
+    pub stop_when_capture_ends: bool,
+}
+
+impl std::fmt::Debug for AgentOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AgentOptions")
+            .field("clock", &self.clock)
+            .field("on_estimate_applied", &self.on_estimate_applied.is_some())
+            .field("follow_when_answered", &self.follow_when_answered)
+            .field("frame_sink", &self.frame_sink.is_some())
+            .field("stop_when_capture_ends", &self.stop_when_capture_ends)
+            .finish()
+    }
 }
 
 fn subscribe_error(key: &str) -> impl Fn(zenoh::Error) -> AgentError + '_ {
@@ -92,11 +134,12 @@ struct Loop<'a> {
     base_link_up: Option<bool>,
     last_sample: u64,
     last_output: Option<ControlOutput>,
+    clock: Clock,
+    follow_when_answered: bool,
 }
 
 impl Loop<'_> {
     fn on_command_sample(&mut self, sample: &Sample) {
-        let now = unix_time_ns();
         let command: Command = match wire::decode(&sample.payload().to_bytes()) {
             Ok(c) => c,
             Err(err) => {
@@ -114,23 +157,25 @@ impl Loop<'_> {
             );
             return;
         }
-        let outcome = self.controller.on_command(&command.action, now);
+        self.apply_command(&command.action, &command.operator);
+    }
+
+    fn apply_command(&mut self, action: &CommandAction, operator: &str) -> bool {
+        let now = self.clock.now_ns();
+        let outcome = self.controller.on_command(action, now);
+        let applied = outcome == CommandOutcome::Applied;
         match &outcome {
             CommandOutcome::Applied => {
                 self.counters.bump("commands_applied");
-                tracing::info!("{:?} from {:?}: applied", command.action, command.operator);
+                tracing::info!("{action:?} from {operator:?}: applied");
             }
             CommandOutcome::Refused(why) => {
                 self.counters.bump("commands_refused");
-                tracing::warn!(
-                    "{:?} from {:?}: refused: {why}",
-                    command.action,
-                    command.operator
-                );
+                tracing::warn!("{action:?} from {operator:?}: refused: {why}");
             }
             CommandOutcome::NotForController => {}
         }
-        match (&command.action, outcome) {
+        match (action, outcome) {
             (CommandAction::EStop, _) => {
                 // At once, not at the next tick.
                 self.base.set_velocity(Twist2D::default());
@@ -146,6 +191,7 @@ impl Loop<'_> {
             }
             _ => {}
         }
+        applied
     }
 
     fn on_liveliness_sample(&mut self, sample: &Sample) {
@@ -171,27 +217,40 @@ impl Loop<'_> {
         }
     }
 
-    fn on_target_sample(&mut self, sample: &Sample, now: u64) {
+    /// Hands one estimate to the controller; its capture time when it was
+    /// one of ours (taken or refused).
+    fn on_target_sample(&mut self, sample: &Sample, now: u64) -> Option<u64> {
         self.counters.bump("estimates_received");
         let estimate: TargetEstimate = match wire::decode(&sample.payload().to_bytes()) {
             Ok(e) => e,
             Err(err) => {
                 self.counters.bump("estimates_undecodable");
                 tracing::warn!("ignoring a payload on {}: {err}", sample.key_expr());
-                return;
+                return None;
             }
         };
         if estimate.robot_id != self.robot_id {
             self.counters.bump("estimates_foreign");
-            return;
+            return None;
         }
+        if self.follow_when_answered && estimate.state != sf_shared::wire::TrackState::NoTemplate {
+            // Before the estimate, so the first answer is already followed.
+            if self.apply_command(
+                &CommandAction::StartFollowing,
+                "agent: follow when answered",
+            ) {
+                self.follow_when_answered = false;
+            }
+        }
+        let capture_ns = estimate.capture_ns;
         if let Err(err) = self.controller.on_estimate(estimate, now) {
             tracing::debug!("estimate refused: {err}");
         }
+        Some(capture_ns)
     }
 
     fn service_base(&mut self) {
-        let report = self.base.report();
+        let report = self.base.report(&self.clock);
         match (self.base_link_up, report.link_up) {
             (Some(true), false) => {
                 self.counters.bump("link_losses");
@@ -236,17 +295,50 @@ pub async fn run_agent(
     source: Option<Box<dyn StereoSource>>,
     shutdown: impl Future<Output = ()>,
 ) -> Result<AgentSummary, AgentError> {
+    run_agent_with(
+        cfg,
+        session,
+        base,
+        source,
+        shutdown,
+        AgentOptions::default(),
+    )
+    .await
+}
+
+/// [`run_agent`] with [`AgentOptions`] (simulation: virtual clock,
+/// lock-step hook, fault injection).
+pub async fn run_agent_with(
+    cfg: AgentConfig,
+    session: zenoh::Session,
+    base: Box<dyn MobileBase>,
+    source: Option<Box<dyn StereoSource>>,
+    shutdown: impl Future<Output = ()>,
+    options: AgentOptions,
+) -> Result<AgentSummary, AgentError> {
+    let AgentOptions {
+        clock,
+        mut on_estimate_applied,
+        follow_when_answered,
+        frame_sink,
+        stop_when_capture_ends,
+    } = options;
     let keys = cfg.keys()?;
     let server_key = cfg.server_liveliness_key()?;
     let _token = declare_alive(&session, &keys, NODE_NAME).await?;
 
     let streamer = match source {
         Some(source) => {
-            let sink = ZenohFrameSink::declare(&session, &keys)
+            let sink: Box<dyn FrameSink> = Box::new(
+                ZenohFrameSink::declare(&session, &keys)
+                    .map_err(|e| AgentError::Capture(e.to_string()))?,
+            );
+            let sink = match frame_sink {
+                Some(wrap) => wrap(sink),
+                None => sink,
+            };
+            let streamer = Streamer::spawn(&cfg.robot_id, cfg.camera.clone(), source, sink)
                 .map_err(|e| AgentError::Capture(e.to_string()))?;
-            let streamer =
-                Streamer::spawn(&cfg.robot_id, cfg.camera.clone(), source, Box::new(sink))
-                    .map_err(|e| AgentError::Capture(e.to_string()))?;
             tracing::info!("capturing from {}", streamer.description());
             Some(streamer)
         }
@@ -287,6 +379,8 @@ pub async fn run_agent(
         base_link_up: None,
         last_sample: u64::MAX,
         last_output: None,
+        clock,
+        follow_when_answered,
     };
 
     let control_period = Duration::from_secs_f64(1.0 / cfg.agent.control_rate_hz);
@@ -316,15 +410,27 @@ pub async fn run_agent(
                 }
             },
             _ = control.tick() => {
-                let now = unix_time_ns();
+                let now = state.clock.now_ns();
+                let mut answered: Option<u64> = None;
                 while let Ok(Some(sample)) = targets.try_recv() {
-                    state.on_target_sample(&sample, now);
+                    if let Some(capture_ns) = state.on_target_sample(&sample, now) {
+                        answered = answered.max(Some(capture_ns));
+                    }
                 }
                 let out = state.tick(now);
+                if let (Some(capture_ns), Some(hook)) = (answered, on_estimate_applied.as_mut()) {
+                    hook(capture_ns);
+                    control.reset();
+                }
+                if stop_when_capture_ends && streamer.as_ref().is_some_and(Streamer::is_finished) {
+                    tracing::info!("the camera source has ended: stopping");
+                    break;
+                }
                 let wall = Instant::now();
                 if wall >= next_status {
                     next_status = wall + status_period;
-                    let status = state.base.robot_status(&state.robot_id, out.state);
+                    let stamp_ns = state.clock.now_ns();
+                    let status = state.base.robot_status(&state.robot_id, out.state, stamp_ns);
                     if let Err(err) = status_pub.put(&status).await {
                         state.counters.bump("status_put_errors");
                         tracing::debug!("{err}");

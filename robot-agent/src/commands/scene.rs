@@ -12,7 +12,10 @@
 //! - `run`: the real agent loop in simulation: a simulated Pioneer on a pty
 //!   behind the real serial driver, the scenario's cameras following its true
 //!   pose, the truth of every frame written to a file; `--lock-step` makes
-//!   each frame wait for the previous frame's estimate.
+//!   each frame wait for the previous frame's estimate, on a virtual clock
+//!   shared by the simulated Pioneer, the agent and the cameras (the run
+//!   does not depend on the CPU's speed); fault injection: damaged frames
+//!   (`--corrupt-frames`) and serial noise (`--serial-noise`).
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -123,10 +126,27 @@ pub enum Action {
         #[arg(long)]
         truth: PathBuf,
         /// Each frame waits for the previous frame's estimate (at most this
-        /// many seconds) instead of running on the wall clock.
+        /// many seconds of wall time) on a virtual clock that stands still
+        /// while it waits, instead of running on the wall clock.
         #[arg(long, value_name = "TIMEOUT_S")]
         lock_step: Option<f64>,
-        /// Send StartFollowing to itself once the perception server is up.
+        /// Camera rate instead of the scenario's (lock-step runs take one
+        /// server answer per frame, so fewer frames make shorter runs).
+        #[arg(long)]
+        frame_rate_hz: Option<f64>,
+        /// Lock-step: wall time added to every frame's pause (a slower
+        /// machine; the run must come out the same).
+        #[arg(long, default_value_t = 0, value_name = "MS")]
+        extra_pause_ms: u64,
+        /// Damage the published frames numbered FIRST..END (from 0, END
+        /// excluded): alternately wiped JPEG headers and cut messages.
+        #[arg(long, value_name = "FIRST..END", value_parser = parse_frame_range)]
+        corrupt_frames: Option<std::ops::Range<u64>>,
+        /// Corrupt each serial byte (both ways) with probability PROB while
+        /// scenario time is in START_S..END_S.
+        #[arg(long, value_name = "START_S..END_S@PROB", value_parser = parse_serial_noise)]
+        serial_noise: Option<SerialNoise>,
+        /// Follow once the perception server answers with a template loaded.
         #[arg(long)]
         follow: bool,
     },
@@ -144,6 +164,9 @@ pub enum Action {
         /// Follow distance goal, metres.
         #[arg(long, default_value_t = DEFAULT_GOAL_M)]
         goal_m: f64,
+        /// The camera rate the run used, if not the scenario's.
+        #[arg(long)]
+        frame_rate_hz: Option<f64>,
         /// A part that ran for real, for the report (repeatable).
         #[arg(long = "component")]
         components: Vec<String>,
@@ -151,6 +174,59 @@ pub enum Action {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// Serial noise for part of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SerialNoise {
+    /// Scenario time it starts, seconds.
+    pub start_s: f64,
+    /// Scenario time it ends, seconds.
+    pub end_s: f64,
+    /// Probability that a byte is corrupted.
+    pub prob: f64,
+}
+
+fn parse_frame_range(text: &str) -> Result<std::ops::Range<u64>, String> {
+    let (a, b) = text
+        .split_once("..")
+        .ok_or_else(|| format!("{text:?}: expected FIRST..END"))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<u64>()
+            .map_err(|e| format!("{text:?}: {v:?}: {e}"))
+    };
+    let range = parse(a)?..parse(b)?;
+    if range.is_empty() {
+        return Err(format!("{text:?}: an empty range"));
+    }
+    Ok(range)
+}
+
+fn parse_serial_noise(text: &str) -> Result<SerialNoise, String> {
+    let (span, prob) = text
+        .split_once('@')
+        .ok_or_else(|| format!("{text:?}: expected START_S..END_S@PROB"))?;
+    let (a, b) = span
+        .split_once("..")
+        .ok_or_else(|| format!("{text:?}: expected START_S..END_S@PROB"))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .map_err(|e| format!("{text:?}: {v:?}: {e}"))
+    };
+    let noise = SerialNoise {
+        start_s: parse(a)?,
+        end_s: parse(b)?,
+        prob: parse(prob)?,
+    };
+    if !(noise.start_s.is_finite() && noise.end_s > noise.start_s) {
+        return Err(format!("{text:?}: the span must be START_S < END_S"));
+    }
+    if !(0.0..=1.0).contains(&noise.prob) {
+        return Err(format!("{text:?}: PROB must be within 0..1"));
+    }
+    Ok(noise)
 }
 
 /// Operator commands `send` knows.
@@ -215,6 +291,10 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             listen,
             truth,
             lock_step,
+            frame_rate_hz,
+            extra_pause_ms,
+            corrupt_frames,
+            serial_noise,
             follow,
         } => {
             sim_run(SimRunArgs {
@@ -225,6 +305,10 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                 listen,
                 truth,
                 lock_step,
+                frame_rate_hz,
+                extra_pause_ms,
+                corrupt_frames,
+                serial_noise,
                 follow,
             })
             .await
@@ -234,10 +318,12 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             truth,
             events,
             goal_m,
+            frame_rate_hz,
             components,
             out,
         } => report(
             &scenario,
+            frame_rate_hz,
             &truth,
             events.as_deref(),
             goal_m,
@@ -259,8 +345,25 @@ fn asset_root() -> PathBuf {
     }
 }
 
+/// Loads a scenario, at `frame_rate_hz` instead of its own rate if given.
+fn load_scenario(path: &Path, frame_rate_hz: Option<f64>) -> anyhow::Result<Scenario> {
+    let mut scenario = Scenario::load(path)?;
+    if let Some(rate) = frame_rate_hz {
+        anyhow::ensure!(
+            rate.is_finite() && (0.5..=60.0).contains(&rate),
+            "--frame-rate-hz must be within 0.5-60, got {rate}"
+        );
+        scenario.frame_rate_hz = rate;
+    }
+    Ok(scenario)
+}
+
 fn load_world(path: &Path) -> anyhow::Result<World> {
-    let scenario = Scenario::load(path)?;
+    load_world_at(path, None)
+}
+
+fn load_world_at(path: &Path, frame_rate_hz: Option<f64>) -> anyhow::Result<World> {
+    let scenario = load_scenario(path, frame_rate_hz)?;
     World::load(scenario, &default_asset_dirs(&asset_root()))
         .with_context(|| format!("loading the world of {}", path.display()))
 }
@@ -430,13 +533,14 @@ async fn shutdown_signal() {
 
 fn report(
     scenario_path: &Path,
+    frame_rate_hz: Option<f64>,
     truth_path: &Path,
     events_path: Option<&Path>,
     goal_m: f64,
     components: Vec<String>,
     out: &Path,
 ) -> anyhow::Result<()> {
-    let scenario = Scenario::load(scenario_path)?;
+    let scenario = load_scenario(scenario_path, frame_rate_hz)?;
     let truth: Vec<TruthLine> = read_json_lines(truth_path)?;
     let events: Vec<EventLine> = match events_path {
         Some(path) if path.exists() => read_json_lines(path)?,
@@ -491,19 +595,23 @@ struct SimRunArgs {
     listen: Vec<String>,
     truth: PathBuf,
     lock_step: Option<f64>,
+    frame_rate_hz: Option<f64>,
+    extra_pause_ms: u64,
+    corrupt_frames: Option<std::ops::Range<u64>>,
+    serial_noise: Option<SerialNoise>,
     follow: bool,
 }
 
 async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     use sf_shared::config::Validate as _;
     use std::sync::Arc;
-    use std::time::Duration;
+    use std::time::{Duration, Instant};
 
-    use crate::agent::{run_agent, AgentConfig};
+    use crate::agent::{run_agent_with, AgentConfig, AgentOptions, Clock};
     use crate::capture::StereoSource;
     use crate::pioneer::{PioneerHandle, SerialOpener};
     use crate::scene::{LockStepGate, Pacing, SimStereoSource};
-    use crate::sim::{PtySim, SimConfig};
+    use crate::sim::{CorruptFrames, PtySim, SimClock, SimConfig};
 
     let mut cfg: AgentConfig = match &args.config {
         Some(path) => sf_shared::config::load_toml(path)?,
@@ -518,14 +626,32 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     if !args.listen.is_empty() {
         cfg.zenoh.listen = args.listen.clone();
     }
-    let world = Arc::new(load_world(&args.scenario)?);
+    let world = Arc::new(load_world_at(&args.scenario, args.frame_rate_hz)?);
     cfg.camera.frame_rate_hz = world.scenario().frame_rate_hz;
     cfg.validate("")
         .context("the configuration after command-line overrides")?;
     let keys = cfg.keys()?;
     let run_s = world.scenario().duration_s;
+    let lock_step_timeout = match args.lock_step {
+        Some(timeout_s) => {
+            anyhow::ensure!(
+                timeout_s > 0.0 && timeout_s.is_finite(),
+                "--lock-step needs a positive timeout, got {timeout_s}"
+            );
+            Some(Duration::from_secs_f64(timeout_s))
+        }
+        None => None,
+    };
+    anyhow::ensure!(
+        args.extra_pause_ms == 0 || lock_step_timeout.is_some(),
+        "--extra-pause-ms needs --lock-step"
+    );
 
-    let sim = PtySim::spawn(SimConfig::default(), None)
+    // One clock for the simulated Pioneer, the agent and the cameras; only
+    // lock-step pauses it (real time: the wall clock, as on a robot).
+    let started = Instant::now();
+    let clock = SimClock::new();
+    let sim = PtySim::spawn_with_clock(SimConfig::default(), None, clock.clone())
         .context("starting the simulated Pioneer on a pty")?;
     cfg.pioneer.port = sim.slave_path().to_path_buf();
     let handle = PioneerHandle::spawn(
@@ -548,100 +674,120 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     let session = sf_shared::session::open(&cfg.zenoh)
         .await
         .context("opening the zenoh session")?;
-    let (pacing, gate_feeder) = match args.lock_step {
-        Some(timeout_s) => {
-            anyhow::ensure!(
-                timeout_s > 0.0 && timeout_s.is_finite(),
-                "--lock-step needs a positive timeout, got {timeout_s}"
-            );
-            let gate = LockStepGate::new(Duration::from_secs_f64(timeout_s));
-            // Our own subscriber answers the gate: the agent loop is untouched.
-            let subscriber = session
-                .declare_subscriber(keys.target())
-                .await
-                .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.target()))?;
-            let feeder_gate = gate.clone();
-            let feeder = tokio::spawn(async move {
-                while let Ok(sample) = subscriber.recv_async().await {
-                    if let Ok(e) = wire::decode::<TargetEstimate>(&sample.payload().to_bytes()) {
-                        feeder_gate.answered(e.capture_ns);
-                    }
-                }
-            });
-            (Pacing::LockStep(gate), Some(feeder))
-        }
-        None => (Pacing::RealTime, None),
-    };
-    let source: Box<dyn StereoSource> = Box::new(
-        SimStereoSource::new(Arc::clone(&world), Box::new(sim.handle().clone()), pacing)
-            .with_truth_file(&args.truth)
-            .with_context(|| format!("creating {}", args.truth.display()))?,
-    );
-    if args.follow {
-        // Once the perception server answers with a template loaded, ask
-        // our own loop to follow (a local put reaches its own subscriber).
-        let subscriber = session
-            .declare_subscriber(keys.target())
-            .await
-            .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.target()))?;
-        let session = session.clone();
-        let keys = keys.clone();
-        let robot_id = cfg.robot_id.clone();
-        tokio::spawn(async move {
-            while let Ok(sample) = subscriber.recv_async().await {
-                let Ok(estimate) = wire::decode::<TargetEstimate>(&sample.payload().to_bytes())
-                else {
-                    continue;
-                };
-                if estimate.state == sf_shared::wire::TrackState::NoTemplate {
-                    continue;
-                }
-                let command = Command {
-                    robot_id,
-                    operator: "robot-agent scene run --follow".into(),
-                    issued_ns: unix_time_ns(),
-                    action: CommandAction::StartFollowing,
-                };
-                if let Err(err) = session
-                    .put(keys.cmd(), wire::encode(&command))
-                    .encoding(zenoh::bytes::Encoding::from(
-                        MessageKind::Command.encoding(),
-                    ))
-                    .await
-                {
-                    tracing::warn!("cannot send StartFollowing: {err}");
-                }
-                eprintln!(
-                    "robot-agent scene run: perception server answering; StartFollowing sent"
-                );
-                break;
-            }
-        });
+    if lock_step_timeout.is_some() {
+        // A frame nobody subscribes to is not sent (the streamer skips it),
+        // and in lock-step it would cost a timeout: start once the server's
+        // subscriber is there.
+        wait_for_frame_subscriber(&session, &keys.stereo(), Duration::from_secs(60)).await?;
     }
+    let mut options = AgentOptions {
+        follow_when_answered: args.follow,
+        ..AgentOptions::default()
+    };
+    let pacing = match lock_step_timeout {
+        Some(timeout) => {
+            let gate = LockStepGate::new(timeout).with_clock(clock.clone());
+            // The agent answers the gate once the estimate has reached its
+            // controller: virtual latency is zero and the control ticks
+            // restart from there.
+            let answer = gate.clone();
+            options.on_estimate_applied = Some(Box::new(move |capture_ns| {
+                answer.answered(capture_ns);
+            }));
+            options.clock = Clock::Sim(clock.clone());
+            options.stop_when_capture_ends = true;
+            Pacing::LockStep(gate)
+        }
+        None => Pacing::RealTime,
+    };
+    let corrupt = args.corrupt_frames.clone().map(CorruptFrames::new);
+    if let Some(plan) = &corrupt {
+        let plan = plan.clone();
+        options.frame_sink = Some(Box::new(move |sink| plan.wrap(sink)));
+    }
+    let source = SimStereoSource::new(Arc::clone(&world), Box::new(sim.handle().clone()), pacing)
+        .with_extra_pause(Duration::from_millis(args.extra_pause_ms))
+        .with_truth_file(&args.truth)
+        .with_context(|| format!("creating {}", args.truth.display()))?;
+    let truth_log = source.truth_log();
+    let source: Box<dyn StereoSource> = Box::new(source);
+    let noise_task = args.serial_noise.map(|noise| {
+        // Switched by scenario time (the newest frame's), not wall time.
+        let sim = sim.handle().clone();
+        let truth_log = truth_log.clone();
+        tokio::spawn(async move {
+            let mut on = false;
+            loop {
+                let t_s = truth_log.records().last().map_or(0.0, |(_, r)| r.t_s);
+                let want = (noise.start_s..noise.end_s).contains(&t_s);
+                if want != on {
+                    on = want;
+                    sim.lock().faults.corrupt_byte_prob = if on { noise.prob } else { 0.0 };
+                    eprintln!(
+                        "robot-agent scene run: serial noise {} at t = {t_s:.1} s",
+                        if on {
+                            format!("on ({:.1} % of bytes)", noise.prob * 100.0)
+                        } else {
+                            "off".into()
+                        }
+                    );
+                }
+                if t_s >= noise.end_s {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        })
+    });
     eprintln!(
-        "robot-agent scene run: {} on a simulated Pioneer ({}), {:.0} s; truth in {}",
+        "robot-agent scene run: {} on a simulated Pioneer ({}), {:.0} s at {} Hz, {}; truth in {}",
         world.scenario().name,
         sim.slave_path().display(),
         run_s,
+        world.scenario().frame_rate_hz,
+        if lock_step_timeout.is_some() {
+            "lock-step"
+        } else {
+            "real time"
+        },
         args.truth.display()
     );
-    // The source ends the run: it returns end-of-input after the last frame
-    // and the agent stops; the timer is a backstop for lock-step stalls.
-    let backstop_s = match args.lock_step {
-        Some(timeout_s) => run_s + timeout_s * world.scenario().frame_count() as f64,
-        None => run_s + 5.0,
+    // Lock-step: the agent stops after the source's last frame; the timer
+    // is a backstop for stalls. Real time: the scenario's length and a bit.
+    let backstop = match lock_step_timeout {
+        Some(timeout) => {
+            Duration::from_secs_f64(run_s) + timeout * (world.scenario().frame_count() as u32 + 1)
+        }
+        None => Duration::from_secs_f64(run_s + 5.0),
     };
-    let summary = run_agent(
+    let summary = run_agent_with(
         cfg,
         session,
         Box::new(handle),
         Some(source),
-        tokio::time::sleep(Duration::from_secs_f64(backstop_s)),
+        tokio::time::sleep(backstop),
+        options,
     )
     .await?;
-    if let Some(feeder) = gate_feeder {
-        feeder.abort();
+    if let Some(task) = noise_task {
+        task.abort();
     }
+    let counter = |name: &str| summary.counters.get(name).copied().unwrap_or(0);
+    eprintln!(
+        "robot-agent scene run: {} frames in {:.1} s wall, {:.1} s virtual ({} lock-step timeouts, {} frames damaged, link losses {}, server losses {})",
+        truth_log.records().len(),
+        started.elapsed().as_secs_f64(),
+        clock.elapsed().as_secs_f64(),
+        truth_log.lockstep_timeouts(),
+        corrupt.as_ref().map_or(0, CorruptFrames::damaged),
+        counter("link_losses"),
+        counter("server_losses"),
+    );
+    let sim_state = sim.handle().snapshot();
+    eprintln!(
+        "robot-agent scene run: simulated Pioneer: {} packets received, {} with bad checksums, {} SIPs sent, {} sessions",
+        sim_state.packets_received, sim_state.bad_checksums, sim_state.sips_sent, sim_state.sessions,
+    );
     eprintln!(
         "robot-agent scene run: stopped in {:?}; estimates used {}, refused {}",
         summary.final_state,
@@ -650,4 +796,38 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     );
     drop(sim);
     Ok(())
+}
+
+/// Waits until something subscribes to `key` (the perception server to the
+/// stereo frames), at most `limit`.
+async fn wait_for_frame_subscriber(
+    session: &zenoh::Session,
+    key: &str,
+    limit: std::time::Duration,
+) -> anyhow::Result<()> {
+    let publisher = session
+        .declare_publisher(key.to_string())
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring a publisher on {key}: {e}"))?;
+    let started = std::time::Instant::now();
+    loop {
+        let matching = publisher
+            .matching_status()
+            .await
+            .map_err(|e| anyhow::anyhow!("matching status of {key}: {e}"))?
+            .matching();
+        if matching {
+            eprintln!(
+                "robot-agent scene run: the perception server subscribes to {key} (after {:.1} s)",
+                started.elapsed().as_secs_f64()
+            );
+            return Ok(());
+        }
+        anyhow::ensure!(
+            started.elapsed() < limit,
+            "nobody subscribed to {key} within {:.0} s: is the perception server running?",
+            limit.as_secs_f64()
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
 }

@@ -10,6 +10,15 @@
 //! the perception server sees. Whoever receives estimates reports them to
 //! the [`LockStepGate`].
 //!
+//! A gate made [`LockStepGate::with_clock`] also drives the simulation's
+//! virtual clock ([`SimClock`]): frame `n` is taken when virtual time
+//! reaches `n` periods after frame 0, the clock is paused at that moment
+//! (the robot stops moving, the controller's time stands still), frames are
+//! stamped in virtual time, and the answer to the frame resumes the clock
+//! (so does the timeout: a lost frame costs wall time, not virtual time).
+//! That makes the whole closed loop independent of how long perception
+//! takes.
+//!
 //! Every rendered frame's truth goes to a [`TruthLog`], keyed by its
 //! capture time (what the server echoes in `TargetEstimate::capture_ns`),
 //! for the run report.
@@ -27,7 +36,7 @@ use super::world::World;
 use crate::capture::{CaptureError, CapturedPair, StereoSource};
 use crate::report::build::TruthLine;
 use crate::report::{FrameRecord, PersonFrame};
-use crate::sim::SimHandle;
+use crate::sim::{SimClock, SimHandle};
 
 /// The robot's true state, as the simulation knows it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -71,11 +80,20 @@ impl PoseProvider for FixedPose {
     }
 }
 
+/// What the gate knows: the newest capture time answered, and the frame
+/// the virtual clock is paused for.
+#[derive(Debug, Default)]
+struct GateState {
+    newest: u64,
+    paused_for: Option<u64>,
+}
+
 /// Shared state of the lock-step clock: the newest capture time answered.
 #[derive(Debug, Clone)]
 pub struct LockStepGate {
-    inner: Arc<(Mutex<u64>, Condvar)>,
+    inner: Arc<(Mutex<GateState>, Condvar)>,
     timeout: Duration,
+    clock: Option<SimClock>,
 }
 
 impl LockStepGate {
@@ -83,31 +101,74 @@ impl LockStepGate {
     /// must not stall the run forever).
     pub fn new(timeout: Duration) -> Self {
         Self {
-            inner: Arc::new((Mutex::new(0), Condvar::new())),
+            inner: Arc::new((Mutex::new(GateState::default()), Condvar::new())),
             timeout,
+            clock: None,
         }
     }
 
+    /// Also drives `clock`: paused from each frame's capture until its
+    /// answer (the deterministic closed loop, module docs).
+    pub fn with_clock(mut self, clock: SimClock) -> Self {
+        self.clock = Some(clock);
+        self
+    }
+
+    /// The virtual clock this gate drives, if any.
+    pub fn clock(&self) -> Option<&SimClock> {
+        self.clock.as_ref()
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, GateState> {
+        self.inner.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     /// An estimate for the frame captured at `capture_ns` arrived (this
-    /// answers every earlier frame too).
+    /// answers every earlier frame too). Resumes the clock when it answers
+    /// the frame the clock is paused for; a late answer to an older frame
+    /// does not.
     pub fn answered(&self, capture_ns: u64) {
-        let (lock, signal) = &*self.inner;
-        let mut newest = lock.lock().unwrap_or_else(|p| p.into_inner());
-        if capture_ns > *newest {
-            *newest = capture_ns;
+        let mut state = self.lock();
+        if capture_ns > state.newest {
+            state.newest = capture_ns;
         }
-        signal.notify_all();
+        if let (Some(clock), Some(paused_for)) = (&self.clock, state.paused_for) {
+            if capture_ns >= paused_for {
+                clock.resume();
+                state.paused_for = None;
+            }
+        }
+        self.inner.1.notify_all();
     }
 
     /// Waits until the frame captured at `capture_ns` is answered; false
     /// when the timeout passed first.
     pub fn wait_for(&self, capture_ns: u64) -> bool {
-        let (lock, signal) = &*self.inner;
-        let newest = lock.lock().unwrap_or_else(|p| p.into_inner());
-        let (newest, _) = signal
-            .wait_timeout_while(newest, self.timeout, |newest| *newest < capture_ns)
+        let state = self.lock();
+        let (state, _) = self
+            .inner
+            .1
+            .wait_timeout_while(state, self.timeout, |state| state.newest < capture_ns)
             .unwrap_or_else(|p| p.into_inner());
-        *newest >= capture_ns
+        state.newest >= capture_ns
+    }
+
+    /// Pauses the clock for a frame taken now; the frame's virtual stamp.
+    /// Under the gate's lock, so an answer to an older frame that arrives
+    /// meanwhile cannot resume it.
+    fn pause_for_frame(&self, clock: &SimClock) -> u64 {
+        let mut state = self.lock();
+        clock.pause();
+        let capture_ns = clock.now_ns();
+        state.paused_for = Some(capture_ns);
+        capture_ns
+    }
+
+    /// Lets the clock run after a frame that got no answer in time.
+    fn give_up_on_frame(&self, clock: &SimClock) {
+        let mut state = self.lock();
+        clock.resume();
+        state.paused_for = None;
     }
 }
 
@@ -169,6 +230,11 @@ pub struct SimStereoSource {
     start: Option<Instant>,
     last_capture_ns: Option<u64>,
     truth_file: Option<BufWriter<File>>,
+    /// Lock-step on a clock: virtual time of frame 0, and the stamp of the
+    /// frame about to be rendered.
+    virtual_origin: Option<Duration>,
+    virtual_capture_ns: Option<u64>,
+    extra_pause: Duration,
 }
 
 impl std::fmt::Debug for SimStereoSource {
@@ -193,7 +259,18 @@ impl SimStereoSource {
             start: None,
             last_capture_ns: None,
             truth_file: None,
+            virtual_origin: None,
+            virtual_capture_ns: None,
+            extra_pause: Duration::ZERO,
         }
+    }
+
+    /// Lock-step on a clock: after pausing for each frame, waits this much
+    /// wall time more (a stand-in for a slower machine: the closed loop
+    /// must not notice).
+    pub fn with_extra_pause(mut self, pause: Duration) -> Self {
+        self.extra_pause = pause;
+        self
     }
 
     /// Also appends every frame's truth to `path` as JSON lines
@@ -226,8 +303,10 @@ impl SimStereoSource {
                 (frame, frame as f64 * period_s)
             }
             Pacing::LockStep(gate) => {
+                let mut answered = true;
                 if let Some(previous) = self.last_capture_ns {
                     if !gate.wait_for(previous) {
+                        answered = false;
                         *self
                             .truth
                             .timeouts
@@ -236,6 +315,21 @@ impl SimStereoSource {
                     }
                 }
                 let frame = self.next_frame;
+                if let Some(clock) = gate.clock() {
+                    if !answered {
+                        gate.give_up_on_frame(clock);
+                    }
+                    if frame < self.world.scenario().frame_count() {
+                        let origin = *self.virtual_origin.get_or_insert_with(|| clock.elapsed());
+                        clock.sleep_until_elapsed(
+                            origin + Duration::from_secs_f64(frame as f64 * period_s),
+                        );
+                        self.virtual_capture_ns = Some(gate.pause_for_frame(clock));
+                        if !self.extra_pause.is_zero() {
+                            std::thread::sleep(self.extra_pause);
+                        }
+                    }
+                }
                 (frame, frame as f64 * period_s)
             }
         }
@@ -256,7 +350,7 @@ impl StereoSource for SimStereoSource {
                 what: self.describe(),
                 detail: err.to_string(),
             })?;
-        let left_capture_ns = unix_time_ns();
+        let left_capture_ns = self.virtual_capture_ns.take().unwrap_or_else(unix_time_ns);
         let skew_ns = (self.world.scenario().camera.right_skew_s * 1e9) as i64;
         let right_capture_ns = left_capture_ns.saturating_add_signed(skew_ns);
         let record = frame_record(&self.world, frame, t_s, robot, &pair.truth);

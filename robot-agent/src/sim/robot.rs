@@ -603,6 +603,15 @@ impl SimRobot {
         self.refresh_snapshot();
     }
 
+    /// Sends a SIP of the state as it is, without moving time (while the
+    /// simulation's clock is paused the link must still look alive).
+    pub fn emit_held_sip(&mut self) {
+        if self.state == SimLinkState::Open {
+            self.emit_sip();
+            self.refresh_snapshot();
+        }
+    }
+
     fn step(&mut self, dt: f64) {
         if self.state == SimLinkState::Open
             && !self.tripped

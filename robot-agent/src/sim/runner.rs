@@ -1,5 +1,11 @@
-//! Runs a [`SimRobot`] against the wall clock on a [`RobotLink`], normally
-//! the master side of a pseudo-terminal whose slave a driver opens.
+//! Runs a [`SimRobot`] on a [`RobotLink`], normally the master side of a
+//! pseudo-terminal whose slave a driver opens, against a [`SimClock`]: the
+//! wall clock unless someone pauses it (lock-step simulation).
+//!
+//! While the clock is paused the robot does not move, but it keeps sending
+//! SIPs of its frozen state at its SIP period of wall time, so the driver
+//! (whose link timeout is wall time) does not take a long pause for a lost
+//! link.
 
 use std::io;
 use std::os::fd::OwnedFd;
@@ -9,6 +15,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use super::clock::SimClock;
 use super::robot::{SimConfig, SimRobot, SimSnapshot};
 use crate::pioneer::link::{open_pty, RobotLink};
 
@@ -43,8 +50,18 @@ pub struct SimRunner {
 const TICK: Duration = Duration::from_millis(5);
 
 impl SimRunner {
-    /// Starts serving `link` with a robot built from `cfg`.
+    /// Starts serving `link` with a robot built from `cfg`, on the wall clock.
     pub fn spawn(cfg: SimConfig, link: Box<dyn RobotLink>) -> io::Result<Self> {
+        Self::spawn_with_clock(cfg, link, SimClock::new())
+    }
+
+    /// Starts serving `link` with a robot built from `cfg`, its physics and
+    /// SIP schedule on `clock`.
+    pub fn spawn_with_clock(
+        cfg: SimConfig,
+        link: Box<dyn RobotLink>,
+        clock: SimClock,
+    ) -> io::Result<Self> {
         let handle = SimHandle {
             robot: Arc::new(Mutex::new(SimRobot::new(cfg))),
         };
@@ -54,7 +71,7 @@ impl SimRunner {
             let stop = Arc::clone(&stop);
             std::thread::Builder::new()
                 .name("pioneer-sim".into())
-                .spawn(move || serve(&handle, link, &stop))?
+                .spawn(move || serve(&handle, link, &stop, &clock))?
         };
         Ok(Self {
             handle,
@@ -90,18 +107,37 @@ impl Drop for SimRunner {
     }
 }
 
-fn serve(handle: &SimHandle, mut link: Box<dyn RobotLink>, stop: &AtomicBool) -> io::Result<()> {
-    let start = Instant::now();
+fn serve(
+    handle: &SimHandle,
+    mut link: Box<dyn RobotLink>,
+    stop: &AtomicBool,
+    clock: &SimClock,
+) -> io::Result<()> {
     let mut buf = [0u8; 1024];
+    // Wall instant of the next SIP of the frozen state while paused.
+    let mut held_sip_due: Option<Instant> = None;
     while !stop.load(Ordering::SeqCst) {
         let n = link.read_timeout(&mut buf, TICK)?;
         let out = {
             let mut robot = handle.lock();
-            let now = start.elapsed();
+            let now = clock.elapsed();
             if n > 0 {
                 robot.receive(now, &buf[..n]);
             } else {
                 robot.advance(now);
+            }
+            if clock.is_paused() {
+                let period = robot.config().sip_period;
+                let wall = Instant::now();
+                let due = *held_sip_due.get_or_insert(wall + period);
+                if wall >= due {
+                    robot.emit_held_sip();
+                    // Behind by more than a period (a busy machine): no burst.
+                    let next = due + period;
+                    held_sip_due = Some(if next <= wall { wall + period } else { next });
+                }
+            } else {
+                held_sip_due = None;
             }
             robot.take_output()
         };
@@ -125,6 +161,15 @@ impl PtySim {
     /// Opens a pty, starts the robot on its master side and, when `link` is
     /// given, points that symlink at the slave (replacing a stale one).
     pub fn spawn(cfg: SimConfig, link: Option<&Path>) -> io::Result<Self> {
+        Self::spawn_with_clock(cfg, link, SimClock::new())
+    }
+
+    /// [`Self::spawn`], the robot's physics and SIPs on `clock`.
+    pub fn spawn_with_clock(
+        cfg: SimConfig,
+        link: Option<&Path>,
+        clock: SimClock,
+    ) -> io::Result<Self> {
         let (master, slave, slave_path) = open_pty()?;
         if let Some(link) = link {
             match std::fs::symlink_metadata(link) {
@@ -139,7 +184,7 @@ impl PtySim {
             }
             std::os::unix::fs::symlink(&slave_path, link)?;
         }
-        let runner = SimRunner::spawn(cfg, Box::new(master))?;
+        let runner = SimRunner::spawn_with_clock(cfg, Box::new(master), clock)?;
         Ok(Self {
             runner,
             slave_path,

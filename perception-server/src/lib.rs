@@ -8,5 +8,6 @@ pub mod fastpath;
 pub mod fusion;
 pub mod ident;
 pub mod pose;
+pub mod preview;
 pub mod server;
 pub mod track;

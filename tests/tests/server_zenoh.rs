@@ -6,7 +6,10 @@
 //! slips a corrupt payload in, and checks that the server answers with
 //! `TargetEstimate`s whose ranges match the scene (3 % of Z at 2 m, 6 % at
 //! 5 m), that each robot keeps its own target, and that the corrupt payload
-//! is counted in telemetry while estimates keep coming.
+//! is counted in telemetry while estimates keep coming. The server also
+//! publishes an annotated preview of each robot (`follow/<robot>/preview`,
+//! `[server] preview_hz`): the test decodes the JPEG and checks that the
+//! target's highlight lies on the target, not on the bystander.
 //!
 //! Needs `bash deploy/setup.sh` (model, ONNX Runtime, images) and the
 //! workspace binaries (`cargo build --workspace --bins`).
@@ -62,6 +65,13 @@ struct Robot {
     target_bearing_rad: f64,
     bound: f64,
     jpegs: (Vec<u8>, Vec<u8>),
+    /// Centre lines of the target and the bystander in the left image, px.
+    left_columns_px: (f64, f64),
+}
+
+/// Where a placement's centre line falls in the left image.
+fn left_column_px(rig: &PinholeRig, at: Placement) -> f64 {
+    rig.cx_px + rig.focal_px * at.x_m / at.z_m
 }
 
 fn read(path: &Path) -> opencv::core::Mat {
@@ -90,27 +100,26 @@ fn robots() -> Vec<Robot> {
             encode_jpeg(&right, 90).expect("jpeg"),
         )
     };
+    let robot = |id, bound, (z, bearing): (f64, f64), other: (f64, f64)| {
+        let (target_at, other_at) = (
+            Placement::at_bearing(&rig, z, bearing),
+            Placement::at_bearing(&rig, other.0, other.1),
+        );
+        Robot {
+            id,
+            target_z_m: z,
+            target_bearing_rad: bearing,
+            bound,
+            jpegs: render(target_at, other_at),
+            left_columns_px: (
+                left_column_px(&rig, target_at),
+                left_column_px(&rig, other_at),
+            ),
+        }
+    };
     vec![
-        Robot {
-            id: "r-near",
-            target_z_m: 2.0,
-            target_bearing_rad: 0.05,
-            bound: 0.03,
-            jpegs: render(
-                Placement::at_bearing(&rig, 2.0, 0.05),
-                Placement::at_bearing(&rig, 4.0, -0.3),
-            ),
-        },
-        Robot {
-            id: "r-far",
-            target_z_m: 5.0,
-            target_bearing_rad: -0.04,
-            bound: 0.06,
-            jpegs: render(
-                Placement::at_bearing(&rig, 5.0, -0.04),
-                Placement::at_bearing(&rig, 6.5, 0.3),
-            ),
-        },
+        robot("r-near", 0.03, (2.0, 0.05), (4.0, -0.3)),
+        robot("r-far", 0.06, (5.0, -0.04), (6.5, 0.3)),
     ]
 }
 
@@ -169,7 +178,7 @@ async fn serve_two_robots(fast_path: bool) {
     std::fs::write(
         &config_path,
         format!(
-            "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\nfast_path = {fast_path}\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
+            "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\nfast_path = {fast_path}\npreview_hz = 2.0\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
         ),
     )
     .expect("write config");
@@ -198,6 +207,10 @@ async fn serve_two_robots(fast_path: bool) {
         .declare_subscriber("follow/*/telemetry/perception-server")
         .await
         .expect("telemetry subscriber");
+    let previews = session
+        .declare_subscriber("follow/*/preview")
+        .await
+        .expect("preview subscriber");
 
     // The server declares its liveliness once the network has loaded.
     let deadline = Instant::now() + Duration::from_secs(120);
@@ -317,9 +330,6 @@ async fn serve_two_robots(fast_path: bool) {
                 .push(estimate);
         }
     }
-    streaming.store(false, Ordering::Relaxed);
-    let _ = publisher.await;
-
     for robot in robots.iter() {
         let estimates = &tracked[robot.id];
         for e in estimates {
@@ -385,4 +395,73 @@ async fn serve_two_robots(fast_path: bool) {
             break;
         }
     }
+
+    // The previews: the newest of each robot once it is tracking shows the
+    // target highlighted where the target is.
+    let mut checked = BTreeMap::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while checked.len() < robots.len() {
+        let remaining = deadline.saturating_duration_since(Instant::now());
+        assert!(
+            !remaining.is_zero(),
+            "no preview with the target highlighted for every robot in 60 s (have {checked:?}); server log:\n{}",
+            server_log()
+        );
+        let Ok(Ok(sample)) = tokio::time::timeout(remaining, previews.recv_async()).await else {
+            continue;
+        };
+        assert_eq!(sample.encoding(), &zenoh::bytes::Encoding::IMAGE_JPEG);
+        let key = sample.key_expr().as_str().to_string();
+        let robot = robots
+            .iter()
+            .find(|r| key == format!("follow/{}/preview", r.id))
+            .unwrap_or_else(|| panic!("preview on an unknown key {key}"));
+        let jpeg = sample.payload().to_bytes();
+        let image = opencv::imgcodecs::imdecode(
+            &opencv::core::Vector::<u8>::from_slice(&jpeg),
+            opencv::imgcodecs::IMREAD_COLOR,
+        )
+        .expect("the preview is a JPEG");
+        assert_eq!((image.cols(), image.rows()), (640, 480), "{key}");
+        let highlight = highlight_columns(&image);
+        if highlight.len() < 300 {
+            continue; // not tracking yet in that frame
+        }
+        let mean = highlight.iter().sum::<f64>() / highlight.len() as f64;
+        let (min, max) = highlight
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(lo, hi), x| (lo.min(*x), hi.max(*x)));
+        let (target_px, other_px) = robot.left_columns_px;
+        println!(
+            "{} preview: {} kB, {} highlight pixels in columns {min:.0}..{max:.0} (mean {mean:.0}); target at {target_px:.0}, bystander at {other_px:.0}",
+            robot.id,
+            jpeg.len() / 1024,
+            highlight.len()
+        );
+        assert!(
+            (mean - target_px).abs() < 40.0,
+            "{}: highlight centred on column {mean:.0}, target at {target_px:.0}",
+            robot.id
+        );
+        assert!(
+            min <= target_px && target_px <= max && !(min..=max).contains(&other_px),
+            "{}: highlight spans {min:.0}..{max:.0}; target {target_px:.0}, bystander {other_px:.0}",
+            robot.id
+        );
+        checked.insert(robot.id, highlight.len());
+    }
+    streaming.store(false, Ordering::Relaxed);
+    let _ = publisher.await;
+}
+
+/// Columns of the pixels in the preview's target colour.
+fn highlight_columns(image: &opencv::core::Mat) -> Vec<f64> {
+    let width = image.cols() as usize;
+    let bytes = image.data_bytes().expect("continuous BGR image");
+    bytes
+        .chunks_exact(3)
+        .enumerate()
+        .filter(|(_, bgr)| perception_server::preview::is_target_colour([bgr[0], bgr[1], bgr[2]]))
+        .map(|(i, _)| (i % width) as f64)
+        .collect()
 }

@@ -17,8 +17,11 @@
 //!   building.jpg at exact pinhole geometry at 1-6 m and three bearings
 //!   (`fusion::composite`, the fusion tests' scene).
 //!
-//! Ours and the peer alternate by round (ours-full, ours-fast, peer, …);
-//! within a round the full and fast paths alternate frame by frame.
+//! Both of our paths are the server's own `Perception::process`, with
+//! `[server] fast_path` off (full) and on (fast): the one per-pair path
+//! `perception-server run` takes. Ours and the peer alternate by round
+//! (ours-full, ours-fast, peer, …); within a round the full and fast paths
+//! alternate frame by frame.
 //! Numbers are medians; ratios are peer / ours (above 1: ours is faster).
 
 use std::collections::BTreeMap;
@@ -33,13 +36,14 @@ use opencv::{imgcodecs, imgproc};
 use sf_shared::geometry::PinholeRig;
 use sf_shared::wire::{self, CameraSettings, StageTimings, StereoFrame, StereoImages};
 
-use crate::fastpath::{process_fast, CropDetector, FastOutcome, FastPathConfig};
+use crate::fastpath::{CropDetector, FastOutcome, FastPathConfig};
 use crate::fusion::composite::{encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT};
 use crate::fusion::{FusionConfig, View};
 use crate::ident::{self, IdentConfig, PartIndices, PersonChoice};
 use crate::pose::infer::Provider;
 use crate::pose::pipeline::{PoseConfig, PosePipeline};
 use crate::pose::Person;
+use crate::preview::{self, PreviewScene};
 use crate::server::pipeline::{decode_jpeg, Perception, RobotState};
 use crate::track::TrackConfig;
 
@@ -370,9 +374,29 @@ struct SetResults {
     crop_area: Vec<f64>,
 }
 
+/// `Perception::process` with the fast path on (`perception.fast_path`
+/// holds the crop detector) or off (taken out for the call).
+fn process_pair(
+    perception: &mut Perception,
+    fast: bool,
+    robot: &mut RobotState,
+    frame: &StereoFrame,
+) -> Result<sf_shared::wire::TargetEstimate> {
+    let crops = if fast {
+        None
+    } else {
+        perception.fast_path.take()
+    };
+    let start = Instant::now();
+    let result = perception.process(robot, frame, start);
+    if !fast {
+        perception.fast_path = crops;
+    }
+    Ok(result?)
+}
+
 fn run_ours(
     perception: &mut Perception,
-    crops: &mut CropDetector,
     set: &FrameSet,
     robots: &mut [RobotState],
     iterations: usize,
@@ -385,18 +409,18 @@ fn run_ours(
             sequence += 1;
             let frame = frame_of(pair, sequence, &rig);
             let start = Instant::now();
-            let estimate = perception.process(robot, &frame, start)?;
+            let estimate = process_pair(perception, false, robot, &frame)?;
             let wall = start.elapsed().as_secs_f64() * 1e3;
             results.full.push(&estimate.timings, wall);
 
             sequence += 1;
             let frame = frame_of(pair, sequence, &rig);
             let start = Instant::now();
-            let (_, timings, outcome) = process_fast(perception, crops, robot, &frame)?;
+            let estimate = process_pair(perception, true, robot, &frame)?;
             let wall = start.elapsed().as_secs_f64() * 1e3;
-            results.fast.push(&timings, wall);
-            match outcome {
-                FastOutcome::Crop(plan) => {
+            results.fast.push(&estimate.timings, wall);
+            match robot.last_fast_outcome {
+                Some(FastOutcome::Crop(plan)) => {
                     results.crops += 1;
                     results
                         .crop_area
@@ -415,7 +439,6 @@ type RangeRow = (Option<f64>, Option<f64>, bool);
 /// Range of the target by one raw measurement (no tracker), full and fast.
 fn measure_ranges(
     perception: &mut Perception,
-    crops: &mut CropDetector,
     set: &FrameSet,
     robots: &mut [RobotState],
 ) -> Result<Vec<RangeRow>> {
@@ -431,14 +454,20 @@ fn measure_ranges(
             .ok()
             .and_then(|a| a.targets.first().map(|t| t.measurement.range_m));
         let mut t = StageTimings::default();
-        let (fast, outcome) = crate::fastpath::measure_fast(
+        let mut crops = perception
+            .fast_path
+            .take()
+            .context("the bench's Perception has the fast path")?;
+        let fast = crate::fastpath::measure_fast(
             perception,
-            crops,
+            &mut crops,
             &template,
             (&left, &right),
             (0, None),
             &mut t,
-        )?;
+        );
+        perception.fast_path = Some(crops);
+        let (fast, outcome) = fast?;
         let fast_range = fast
             .association
             .ok()
@@ -602,9 +631,8 @@ pub fn run(args: Args) -> Result<()> {
         rectification: None,
         fusion: FusionConfig::default(),
         ident: IdentConfig::default(),
-        fast_path: None,
+        fast_path: Some(CropDetector::new(&pose_config, FastPathConfig::default())?),
     };
-    let mut crops = CropDetector::new(&pose_config, FastPathConfig::default())?;
 
     println!("# perception-server bench");
     println!(
@@ -677,7 +705,7 @@ pub fn run(args: Args) -> Result<()> {
     {
         let mut scratch = SetResults::default();
         for (set, list) in sets.iter().zip(robots.iter_mut()) {
-            run_ours(&mut perception, &mut crops, set, list, 1, &mut scratch)?;
+            run_ours(&mut perception, set, list, 1, &mut scratch)?;
         }
     }
 
@@ -688,7 +716,7 @@ pub fn run(args: Args) -> Result<()> {
     for round in 0..args.rounds.max(1) {
         eprintln!("round {}: ours", round + 1);
         for ((set, list), res) in sets.iter().zip(robots.iter_mut()).zip(results.iter_mut()) {
-            run_ours(&mut perception, &mut crops, set, list, args.iterations, res)?;
+            run_ours(&mut perception, set, list, args.iterations, res)?;
         }
         ours_rss = peak_rss_kb();
         if !args.no_peer && peer_error.is_none() {
@@ -829,10 +857,15 @@ pub fn run(args: Args) -> Result<()> {
     println!();
     println!("| node | peak RSS (MiB) |");
     println!("|---|---|");
+    let crop_sizes = perception
+        .fast_path
+        .as_ref()
+        .map(CropDetector::session_sizes)
+        .unwrap_or_default();
     println!(
         "| perception (this process: full-frame session + {} crop sessions {:?}) | {} |",
-        crops.session_sizes().len(),
-        crops.session_sizes(),
+        crop_sizes.len(),
+        crop_sizes,
         ours_rss
             .map(|kb| format!("{:.0}", kb as f64 / 1024.0))
             .unwrap_or("?".into())
@@ -852,7 +885,7 @@ pub fn run(args: Args) -> Result<()> {
     println!("|---|---|---|---|---|---|---|");
     let mut worst_rel = 0.0_f64;
     for (set, list) in sets.iter().zip(robots.iter_mut()) {
-        let ranges = measure_ranges(&mut perception, &mut crops, set, list)?;
+        let ranges = measure_ranges(&mut perception, set, list)?;
         let mut by_z: BTreeMap<i64, Vec<RangeRow>> = BTreeMap::new();
         for (pair, r) in set.pairs.iter().zip(ranges) {
             by_z.entry((pair.truth_m * 100.0).round() as i64)
@@ -897,12 +930,96 @@ pub fn run(args: Args) -> Result<()> {
         100.0 * worst_rel
     );
 
+    preview_cost(&mut perception, &sets, &mut robots)?;
     if !args.skip_sizes {
         input_size_table(&pose_config, &scene, &target_crop, &rig)?;
     }
     if !args.skip_latency {
         let pair = &sets[1].pairs[6]; // 2 m straight ahead
         latency(&rig, pair, args.latency_frames)?;
+    }
+    Ok(())
+}
+
+/// What one annotated preview costs the server (`[server] preview_hz`):
+/// drawing over the left image and JPEG encoding, after a real
+/// `Perception::process` of the pair (the preview draws its result).
+fn preview_cost(
+    perception: &mut Perception,
+    sets: &[FrameSet],
+    robots: &mut [Vec<RobotState>],
+) -> Result<()> {
+    const REPEATS: usize = 20;
+    println!();
+    println!(
+        "## Annotated preview: draw + JPEG encode per preview (640x480 left view, quality {})",
+        preview::JPEG_QUALITY
+    );
+    println!();
+    println!(
+        "| pair | people | target drawn | ms (median of {REPEATS}) | draw only ms | JPEG kB |"
+    );
+    println!("|---|---|---|---|---|---|");
+    let limbs = perception.pose.layout().pairs.clone();
+    let chosen = [
+        ("photos", "bus"),
+        ("scenario", "2.0m/+0.00"),
+        ("scenario", "5.0m/+0.00"),
+    ];
+    for (set_name, pair_name) in chosen {
+        let Some((set_index, set)) = sets.iter().enumerate().find(|(_, s)| s.name == set_name)
+        else {
+            continue;
+        };
+        let Some(pair_index) = set.pairs.iter().position(|p| p.name == pair_name) else {
+            continue;
+        };
+        let pair = &set.pairs[pair_index];
+        let robot = &mut robots[set_index][pair_index];
+        let rig = perception.rig;
+        // A few frames so the tracker confirms the target.
+        let mut estimate = None;
+        for sequence in 0..4 {
+            estimate = Some(process_pair(
+                perception,
+                false,
+                robot,
+                &frame_of(pair, 1000 + sequence, &rig),
+            )?);
+        }
+        let estimate = estimate.context("processed above")?;
+        let (sequence, image) = robot.last_left.as_ref().context("processed above")?;
+        let scene = PreviewScene {
+            robot_id: &robot.robot_id,
+            frame_sequence: *sequence,
+            people: &robot.last_people,
+            target: robot.last_target,
+            estimate: &estimate,
+        };
+        let mut total = Vec::new();
+        let mut draw_only = Vec::new();
+        let mut bytes = 0;
+        for _ in 0..REPEATS {
+            let start = Instant::now();
+            let drawn = preview::draw(image, &limbs, &scene)?;
+            draw_only.push(start.elapsed().as_secs_f64() * 1e3);
+            bytes = encode_jpeg(&drawn, preview::JPEG_QUALITY)?.len();
+            total.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+        println!(
+            "| {set_name} {pair_name} | {} | {} | {:.2} | {:.2} | {:.1} |",
+            robot.last_people.len(),
+            if robot.last_target.is_some()
+                && estimate.state == sf_shared::wire::TrackState::Tracking
+            {
+                "yes"
+            } else {
+                "no"
+            },
+            median(total),
+            median(draw_only),
+            bytes as f64 / 1024.0
+        );
     }
     Ok(())
 }

@@ -23,14 +23,15 @@
 //!
 //! [`measure_fast`] is `Perception::measure` with this ordering (left full
 //! frame, identify, right crop, identify, skew, fuse, refine);
-//! [`process_fast`] adds JPEG decoding and the tracker, for the benchmark.
+//! `Perception::process` calls it when `[server] fast_path` is on (and so
+//! does `perception-server bench`: there is one per-pair path).
 
 use std::time::Instant;
 
 use opencv::core::{Mat, Rect};
 use opencv::prelude::*;
 use sf_shared::geometry::PinholeRig;
-use sf_shared::wire::{StageTimings, StereoFrame, StereoImages, TrackState};
+use sf_shared::wire::StageTimings;
 
 use crate::fusion::refine::refine_right;
 use crate::fusion::skew::{correct_right_view, shifted};
@@ -39,10 +40,8 @@ use crate::ident::Template;
 use crate::pose::pipeline::{Detection, PoseConfig, PoseError, PosePipeline};
 use crate::pose::Person;
 use crate::server::pipeline::{
-    decode_jpeg, fuse_views, fusion_for, identify_view, observations_of, FrameError, Measured,
-    Perception, RobotState,
+    fuse_views, fusion_for, identify_view, FrameError, Measured, Perception,
 };
-use crate::track::TrackEstimate;
 
 /// Settings of the crop.
 #[derive(Debug, Clone, PartialEq)]
@@ -430,52 +429,4 @@ fn add_pose_times(timings: &mut StageTimings, detection: &Detection) {
 
 fn ms_since(start: Instant) -> f32 {
     (start.elapsed().as_secs_f64() * 1e3) as f32
-}
-
-/// One frame through the fast path: JPEG decode, [`measure_fast`], the
-/// tracker. Like `Perception::process` without the template adaptation and
-/// the skew-velocity bookkeeping (the benchmark's frames are independent).
-pub fn process_fast(
-    perception: &mut Perception,
-    crops: &mut CropDetector,
-    robot: &mut RobotState,
-    frame: &StereoFrame,
-) -> Result<(TrackEstimate, StageTimings, FastOutcome), FrameError> {
-    let received = Instant::now();
-    let mut timings = StageTimings::default();
-    let StereoImages::Pair {
-        left_jpeg,
-        right_jpeg,
-    } = &frame.images
-    else {
-        return Err(FrameError::Incomplete {
-            sequence: frame.sequence,
-        });
-    };
-    let start = Instant::now();
-    let left = decode_jpeg(left_jpeg, View::Left, frame.sequence)?;
-    let right = decode_jpeg(right_jpeg, View::Right, frame.sequence)?;
-    timings.jpeg_decode_ms = ms_since(start);
-    let Some(template) = robot.template.clone() else {
-        return Ok((
-            crate::track::no_track(TrackState::NoTemplate, false),
-            timings,
-            FastOutcome::FullNotIdentified,
-        ));
-    };
-    let (measured, outcome) = measure_fast(
-        perception,
-        crops,
-        &template,
-        (&left, &right),
-        (frame.capture_skew_ns(), None),
-        &mut timings,
-    )?;
-    let start = Instant::now();
-    let observations = observations_of(&measured.association, robot);
-
-    let track = robot.tracker.update(frame.capture_ns(), &observations);
-    timings.tracking_ms = ms_since(start);
-    timings.total_ms = ms_since(received);
-    Ok((track, timings, outcome))
 }

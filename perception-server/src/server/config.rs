@@ -53,6 +53,17 @@ pub struct ServerSection {
     /// (range limits from `[fusion]`); off by default until measured on
     /// real robot runs (docs/performance.md).
     pub fast_path: bool,
+    /// Annotated previews (`image/jpeg` on `follow/<robot>/preview`) per
+    /// second and robot; 0 turns them off (nothing is drawn then).
+    pub preview_hz: f64,
+    /// This server's id among several (`follow/_servers/alive/<id>`);
+    /// default `<hostname>-<pid>`. Give each server a fixed one to keep its
+    /// robots across restarts.
+    pub id: Option<String>,
+    /// Share the robots with the other live servers by rendezvous hashing
+    /// over their liveliness (docs/deploy.md); a server alone serves
+    /// everything either way.
+    pub scale_out: bool,
 }
 
 impl Default for ServerSection {
@@ -66,6 +77,9 @@ impl Default for ServerSection {
             calibration: None,
             telemetry_period_s: 1.0,
             fast_path: false,
+            preview_hz: 1.0,
+            id: None,
+            scale_out: true,
         }
     }
 }
@@ -82,6 +96,10 @@ impl Validate for ServerSection {
             validate_name("robot id", robot).map_err(|e| name_error("robots", e))?;
         }
         check_range(prefix, "max_robots", self.max_robots, 1, 1024)?;
+        if let Some(id) = &self.id {
+            validate_name("server id", id).map_err(|e| name_error("id", e))?;
+        }
+        check_range(prefix, "preview_hz", self.preview_hz, 0.0, 30.0)?;
         check_range(
             prefix,
             "telemetry_period_s",
@@ -154,6 +172,11 @@ impl ServerConfig {
         }
     }
 
+    /// This server's id: `[server] id`, else [`default_server_id`].
+    pub fn server_id(&self) -> String {
+        self.server.id.clone().unwrap_or_else(default_server_id)
+    }
+
     /// The template file of `robot`, if one is configured.
     pub fn template_path(&self, robot: &str) -> Option<PathBuf> {
         self.server.templates.get(robot).cloned().or_else(|| {
@@ -163,6 +186,41 @@ impl ServerConfig {
                 .map(|dir| dir.join(format!("{robot}.json")))
         })
     }
+}
+
+/// `<hostname>-<pid>`, reduced to the characters a key chunk may hold:
+/// unique among the servers of one fleet while this process lives.
+pub fn default_server_id() -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_default();
+    server_id_from(&host, std::process::id())
+}
+
+/// The id for `host` and `pid`: characters other than ASCII letters,
+/// digits, `-` and `_` become `_`, and the host is shortened so the id
+/// fits a key chunk (64 bytes).
+pub fn server_id_from(host: &str, pid: u32) -> String {
+    let suffix = format!("-{pid}");
+    let host: String = host
+        .trim()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .take(64 - suffix.len())
+        .collect();
+    let host = if host.is_empty() {
+        "perception-server".to_string()
+    } else {
+        host
+    };
+    format!("{host}{suffix}")
 }
 
 #[cfg(test)]
@@ -188,6 +246,23 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(err.contains("server.robots"), "{err}");
+    }
+
+    #[test]
+    fn the_default_server_id_is_a_valid_key_chunk() {
+        let long = "h".repeat(100);
+        for host in ["ws-1.lab", "", "we*ird/host name\n", "  ", long.as_str()] {
+            let id = server_id_from(host, 4242);
+            validate_name("server id", &id).expect("valid");
+            assert!(id.ends_with("-4242"), "{id}");
+        }
+        assert_eq!(server_id_from("ws-1.lab\n", 7), "ws-1_lab-7");
+        validate_name("server id", &default_server_id()).expect("valid");
+        let err =
+            sf_shared::config::from_toml_str::<ServerConfig>("[server]\nid = \"a/b\"\n", "test")
+                .unwrap_err()
+                .to_string();
+        assert!(err.contains("server.id"), "{err}");
     }
 
     #[test]

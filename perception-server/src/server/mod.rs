@@ -9,6 +9,7 @@
 //! enrolment.
 
 pub mod config;
+pub mod ownership;
 pub mod pipeline;
 pub mod service;
 

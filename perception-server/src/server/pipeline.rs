@@ -21,7 +21,7 @@ use sf_shared::wire::{
 };
 
 use crate::calib::Rectification;
-use crate::fastpath::{self, CropDetector};
+use crate::fastpath::{self, CropDetector, FastOutcome};
 use crate::fusion::refine::refine_right;
 use crate::fusion::skew::{correct_right_view, shifted, ImageMotion, SkewStats};
 use crate::fusion::{
@@ -244,8 +244,16 @@ pub struct RobotState {
     pub counters: BTreeMap<String, u64>,
     /// Stage times of the last processed frame.
     pub last_timings: StageTimings,
-    /// The last decoded left image (live enrolment uses it).
+    /// The last decoded left image (live enrolment and the preview use it).
     pub last_left: Option<(u64, Mat)>,
+    /// The people found in that image (empty when nothing was detected:
+    /// no template yet), for the preview.
+    pub last_people: Vec<Person>,
+    /// Which of `last_people` the tracker took as the target, if any.
+    pub last_target: Option<usize>,
+    /// How the fast path ran the right view of the last frame (`None` when
+    /// the fast path is off or the frame was not measured).
+    pub last_fast_outcome: Option<FastOutcome>,
     /// The last estimate published.
     pub last_estimate: Option<TargetEstimate>,
 }
@@ -263,6 +271,9 @@ impl RobotState {
             counters: BTreeMap::new(),
             last_timings: StageTimings::default(),
             last_left: None,
+            last_people: Vec::new(),
+            last_target: None,
+            last_fast_outcome: None,
             last_estimate: None,
         };
         if let Some(path) = state.template_path.clone() {
@@ -369,8 +380,11 @@ impl Perception {
         robot.skew.record(skew_ns);
         let capture_ns = frame.capture_ns();
 
+        robot.last_fast_outcome = None;
         let Some(template) = robot.template.as_ref() else {
             robot.last_left = Some((frame.sequence, left));
+            robot.last_people.clear();
+            robot.last_target = None;
             timings.total_ms = ms_since(received);
             robot.last_timings = timings.clone();
             return Ok(estimate_message(
@@ -393,7 +407,9 @@ impl Perception {
                     &mut timings,
                 );
                 self.fast_path = Some(crops);
-                result?.0
+                let (measured, outcome) = result?;
+                robot.last_fast_outcome = Some(outcome);
+                measured
             }
             None => self.measure(template, &left, &right, skew_ns, velocity, &mut timings)?,
         };
@@ -436,6 +452,8 @@ impl Perception {
             }
         }
         robot.last_left = Some((frame.sequence, left));
+        robot.last_people = left_identity.people;
+        robot.last_target = chosen_left;
         timings.total_ms = ms_since(received);
         robot.last_timings = timings.clone();
         Ok(estimate_message(robot, frame, &track, timings))

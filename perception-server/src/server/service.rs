@@ -11,7 +11,17 @@
 //!  follow/<r>/target  ◄── TargetEstimate per processed frame
 //!  follow/<r>/telemetry/<node> ◄── counters, gauges (per-stage ms, skew)
 //!  follow/<r>/alive/<node>      liveliness token per robot served
+//!  follow/<r>/preview           annotated left image, image/jpeg, `preview_hz`
+//!
+//!  follow/_servers/alive/<id>   this server's token (scale-out)
+//!  follow/_servers/alive/*  ──FleetWatch task──► Ownership (which robots are ours)
+//!  follow/_servers/serving/<id>/<r>  token per robot served (who serves what)
 //! ```
+//!
+//! With scale-out, frames, commands and enrolment queries of robots owned
+//! by another live server are ignored, and a robot that another server
+//! takes over is released: its publishers and both tokens are undeclared,
+//! so its agent sees the `alive` token go and then the new owner's.
 //!
 //! The inbox holds at most one complete pair per robot: a newer pair
 //! replaces the waiting one (counted as superseded), so a slow network or a
@@ -26,9 +36,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use sf_shared::fleet::FleetWatch;
 use sf_shared::keys::{self, RobotKeys};
 use sf_shared::pairing::{FramePairer, PairerConfig};
-use sf_shared::publish::StreamPublisher;
+use sf_shared::publish::{declare_server_alive, PreviewPublisher, StreamPublisher};
 use sf_shared::wire::{self, Command, CommandAction, StereoFrame, TargetEstimate, Telemetry};
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
@@ -36,10 +47,12 @@ use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use super::config::ServerConfig;
+use super::ownership::Ownership;
 use super::pipeline::{EnrolReply, Perception, RobotState};
 use crate::calib::{CalibError, StereoCalibration};
 use crate::fastpath::{CropDetector, FastPathConfig, FastPathError};
 use crate::pose::pipeline::{PoseError, PosePipeline};
+use crate::preview::{self, PreviewScene};
 
 /// The key of the enrolment queryable of a robot: `follow/<robot>/enroll`.
 pub fn enroll_key(robot: &RobotKeys) -> String {
@@ -49,6 +62,18 @@ pub fn enroll_key(robot: &RobotKeys) -> String {
 /// `follow/*/enroll`: every robot's enrolment queryable.
 pub fn all_enroll() -> String {
     format!("{}/*/enroll", keys::ROOT)
+}
+
+/// `follow/_servers/serving/<server>/<robot>`: the token a server holds for
+/// each robot it serves, so taps (and tests) see who serves whom.
+pub fn serving_key(server_id: &str, robot: &RobotKeys) -> Result<String, ServiceError> {
+    keys::validate_name("server id", server_id).map_err(|e| declare_error("serving key", e))?;
+    Ok(format!(
+        "{}/{}/serving/{server_id}/{}",
+        keys::ROOT,
+        keys::SERVERS_CHUNK,
+        robot.robot_id()
+    ))
 }
 
 /// `follow/*/cmd`: every robot's commands.
@@ -113,6 +138,10 @@ struct InboxState {
     /// Payloads on keys that name no valid robot.
     unattributed: u64,
     max_robots: usize,
+    /// Which robots are ours; replaced by the fleet task.
+    ownership: Ownership,
+    /// Bumped at every change of `ownership`.
+    ownership_version: u64,
 }
 
 impl InboxState {
@@ -150,8 +179,12 @@ impl Inbox {
             self.lock().unattributed += 1;
             return;
         };
-        let bytes = sample.payload().to_bytes();
         let mut state = self.lock();
+        if !state.ownership.owns(&robot) {
+            // Another live server's robot.
+            return;
+        }
+        let bytes = sample.payload().to_bytes();
         state.count(&robot, "payloads_received");
         let frame = match wire::decode::<StereoFrame>(&bytes) {
             Ok(frame) => frame,
@@ -191,6 +224,9 @@ impl Inbox {
         };
         let bytes = sample.payload().to_bytes();
         let mut state = self.lock();
+        if !state.ownership.owns(&robot) {
+            return;
+        }
         match wire::decode::<Command>(&bytes) {
             Ok(Command {
                 action: CommandAction::EnrollTarget { person_index },
@@ -250,13 +286,17 @@ enum Work {
     Idle,
 }
 
-/// A robot's state and its zenoh handles.
+/// A robot's state and its zenoh handles; dropping it undeclares them.
 struct ServedRobot {
     state: RobotState,
     target: StreamPublisher<TargetEstimate>,
     telemetry: StreamPublisher<Telemetry>,
+    preview: Option<PreviewPublisher>,
     _alive: LivelinessToken,
+    _serving: Option<LivelinessToken>,
     processed_since_tick: u64,
+    /// Draw + encode time of the last preview, ms.
+    last_preview_ms: Option<f64>,
 }
 
 impl std::fmt::Debug for ServedRobot {
@@ -269,10 +309,16 @@ impl std::fmt::Debug for ServedRobot {
 
 struct Worker {
     session: Session,
+    /// For the few async-only declarations (the preview publisher); the
+    /// worker is a plain thread, outside the runtime.
+    runtime: tokio::runtime::Handle,
     config: ServerConfig,
+    server_id: String,
     perception: Perception,
     inbox: Arc<Inbox>,
     robots: BTreeMap<String, ServedRobot>,
+    /// The `ownership_version` last acted on.
+    ownership_seen: Option<u64>,
 }
 
 impl Worker {
@@ -300,6 +346,28 @@ impl Worker {
                 .declare_token(alive_key.clone())
                 .wait()
                 .map_err(|e| declare_error(alive_key, e))?;
+            let serving = if self.config.server.scale_out {
+                let key = serving_key(&self.server_id, &keys)?;
+                Some(
+                    self.session
+                        .liveliness()
+                        .declare_token(key.clone())
+                        .wait()
+                        .map_err(|e| declare_error(key, e))?,
+                )
+            } else {
+                None
+            };
+            let preview = if self.config.server.preview_hz > 0.0 {
+                let interval = Duration::from_secs_f64(1.0 / self.config.server.preview_hz);
+                Some(
+                    self.runtime
+                        .block_on(PreviewPublisher::declare(&self.session, &keys, interval))
+                        .map_err(|e| declare_error(keys.preview(), e))?,
+                )
+            } else {
+                None
+            };
             let state = RobotState::new(
                 robot_id,
                 self.config.template_path(robot_id),
@@ -316,8 +384,11 @@ impl Worker {
                     state,
                     target,
                     telemetry,
+                    preview,
                     _alive: alive,
+                    _serving: serving,
                     processed_since_tick: 0,
+                    last_preview_ms: None,
                 },
             );
         }
@@ -327,7 +398,9 @@ impl Worker {
     fn next_work(&self, deadline: Instant) -> Work {
         let mut state = self.inbox.lock();
         loop {
-            if self.inbox.stop.load(Ordering::Relaxed) {
+            if self.inbox.stop.load(Ordering::Relaxed)
+                || self.ownership_seen != Some(state.ownership_version)
+            {
                 return Work::Idle;
             }
             if let Some(request) = state.enrolments.pop_front() {
@@ -354,15 +427,49 @@ impl Worker {
         }
     }
 
-    fn run(mut self) {
-        for robot in self.config.server.robots.clone() {
+    /// Acts on a change of ownership: releases the robots now another
+    /// server's, serves the configured robots now ours (robots known only
+    /// by their frames are served from their next frame).
+    fn reconcile(&mut self) {
+        let (ownership, version) = {
+            let mut state = self.inbox.lock();
+            if self.ownership_seen == Some(state.ownership_version) {
+                return;
+            }
+            let ownership = state.ownership.clone();
+            // Frames already waiting for robots that are no longer ours.
+            state.newest.retain(|robot, _| ownership.owns(robot));
+            (ownership, state.ownership_version)
+        };
+        self.ownership_seen = Some(version);
+        let handover = ownership.handover(
+            self.robots.keys().map(String::as_str),
+            self.config.server.robots.iter().map(String::as_str),
+        );
+        for robot in handover.release {
+            self.robots.remove(&robot);
+            tracing::info!(
+                robot,
+                owner = ownership.owner_of(&robot).unwrap_or("?"),
+                "released robot: another server owns it now"
+            );
+        }
+        for robot in handover.take {
             if let Err(err) = self.serve_robot(&robot) {
                 tracing::error!(robot, "{err}");
             }
         }
+    }
+
+    fn owns(&self, robot: &str) -> bool {
+        self.inbox.lock().ownership.owns(robot)
+    }
+
+    fn run(mut self) {
         let period = Duration::from_secs_f64(self.config.server.telemetry_period_s);
         let mut next_tick = Instant::now() + period;
         while !self.inbox.stop.load(Ordering::Relaxed) {
+            self.reconcile();
             match self.next_work(next_tick) {
                 Work::Frame(robot, frame, received) => self.process(&robot, &frame, received),
                 Work::Enrol(request) => self.enrol(request),
@@ -376,6 +483,9 @@ impl Worker {
     }
 
     fn process(&mut self, robot_id: &str, frame: &StereoFrame, received: Instant) {
+        if !self.owns(robot_id) {
+            return;
+        }
         if let Err(err) = self.serve_robot(robot_id) {
             tracing::error!(robot = robot_id, "{err}");
             return;
@@ -391,6 +501,44 @@ impl Worker {
                     tracing::warn!(robot = robot_id, "publishing the estimate: {err}");
                     served.state.count("estimates_unpublished");
                 }
+                // Drawn only when one is due: off the preview interval it
+                // costs one clock read.
+                if let Some(publisher) = served.preview.as_mut() {
+                    if publisher.due(Instant::now()) {
+                        let start = Instant::now();
+                        let jpeg = served.state.last_left.as_ref().map(|(sequence, image)| {
+                            preview::render_jpeg(
+                                image,
+                                &self.perception.pose.layout().pairs,
+                                &PreviewScene {
+                                    robot_id,
+                                    frame_sequence: *sequence,
+                                    people: &served.state.last_people,
+                                    target: served.state.last_target,
+                                    estimate: &estimate,
+                                },
+                            )
+                        });
+                        match jpeg {
+                            Some(Ok(jpeg)) => {
+                                served.last_preview_ms = Some(start.elapsed().as_secs_f64() * 1e3);
+                                match self.runtime.block_on(publisher.offer(jpeg)) {
+                                    Ok(true) => served.state.count("previews_published"),
+                                    Ok(false) => {}
+                                    Err(err) => {
+                                        tracing::debug!(robot = robot_id, "preview: {err}");
+                                        served.state.count("previews_unpublished");
+                                    }
+                                }
+                            }
+                            Some(Err(err)) => {
+                                tracing::debug!(robot = robot_id, "preview: {err}");
+                                served.state.count("previews_failed");
+                            }
+                            None => {}
+                        }
+                    }
+                }
             }
             Err(err) => {
                 tracing::debug!(robot = robot_id, "frame skipped: {err}");
@@ -400,6 +548,13 @@ impl Worker {
     }
 
     fn enrol(&mut self, request: EnrolRequest) {
+        if !self.owns(&request.robot) {
+            // Taken over while the request waited: the new owner answers a retry.
+            if let Some(channel) = request.reply {
+                let _ = channel.send(refused(&request.robot, "served by another server now"));
+            }
+            return;
+        }
         let reply = match self.serve_robot(&request.robot) {
             Err(err) => refused(&request.robot, &err.to_string()),
             Ok(()) => match self.robots.get_mut(&request.robot) {
@@ -423,6 +578,8 @@ impl Worker {
         let inbox_counters = {
             let state = self.inbox.lock();
             let mut counters = state.counters.clone();
+            // Robots another server owns now report there.
+            counters.retain(|robot, _| state.ownership.owns(robot));
             let stats = state.pairer.stats();
             drop(state);
             // The pairer's counters are global; report them with every robot.
@@ -473,6 +630,9 @@ impl Worker {
             if let Some(estimate) = &state.last_estimate {
                 gauges.insert("range_m".into(), estimate.range_m);
                 gauges.insert("bearing_rad".into(), estimate.bearing_rad);
+            }
+            if let Some(ms) = served.last_preview_ms {
+                gauges.insert("preview_ms".into(), ms);
             }
             served.processed_since_tick = 0;
             let telemetry = Telemetry {
@@ -526,6 +686,32 @@ pub async fn serve(
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), ServiceError> {
     let session = sf_shared::session::open(&config.zenoh).await?;
+    let server_id = config.server_id();
+    // Declared before the network loads, so the other servers' tokens have
+    // arrived by the time the first frame is taken.
+    let (_server_token, fleet) = if config.server.scale_out {
+        let token = declare_server_alive(&session, &server_id)
+            .await
+            .map_err(|e| declare_error("server token", e))?;
+        let watch = FleetWatch::declare(&session)
+            .await
+            .map_err(|e| declare_error("server liveliness subscriber", e))?;
+        tracing::info!(
+            server = server_id,
+            "scale-out: sharing robots with the live servers"
+        );
+        (Some(token), Some(watch))
+    } else {
+        (None, None)
+    };
+    let ownership = if config.server.scale_out {
+        Ownership::Shared {
+            me: server_id.clone(),
+            live: fleet.as_ref().map(|w| w.live().clone()).unwrap_or_default(),
+        }
+    } else {
+        Ownership::All
+    };
     let inbox = Arc::new(Inbox {
         state: Mutex::new(InboxState {
             pairer: FramePairer::new(PairerConfig {
@@ -537,6 +723,8 @@ pub async fn serve(
             counters: BTreeMap::new(),
             unattributed: 0,
             max_robots: config.server.max_robots,
+            ownership,
+            ownership_version: 0,
         }),
         ready: Condvar::new(),
         stop: AtomicBool::new(false),
@@ -548,6 +736,8 @@ pub async fn serve(
     let worker_config = config.clone();
     let worker_session = session.clone();
     let worker_inbox = inbox.clone();
+    let worker_runtime = tokio::runtime::Handle::current();
+    let worker_id = server_id.clone();
     let worker = std::thread::Builder::new()
         .name("perception".into())
         .spawn(move || {
@@ -561,10 +751,13 @@ pub async fn serve(
             let _ = ready_tx.send(Ok(()));
             Worker {
                 session: worker_session,
+                runtime: worker_runtime,
                 config: worker_config,
+                server_id: worker_id,
                 perception,
                 inbox: worker_inbox,
                 robots: BTreeMap::new(),
+                ownership_seen: None,
             }
             .run();
         })
@@ -574,6 +767,25 @@ pub async fn serve(
         Ok(Err(err)) => return Err(err),
         Err(_) => return Err(ServiceError::Worker("exited while loading".into())),
     }
+
+    // The live set, from liveliness events to the inbox (and the worker).
+    let fleet_task = fleet.map(|mut watch| {
+        let fleet_inbox = inbox.clone();
+        let me = server_id.clone();
+        tokio::spawn(async move {
+            while let Some(live) = watch.changed().await {
+                tracing::info!(servers = ?live.ids(), "live servers changed");
+                let mut state = fleet_inbox.lock();
+                state.ownership = Ownership::Shared {
+                    me: me.clone(),
+                    live: live.clone(),
+                };
+                state.ownership_version += 1;
+                drop(state);
+                fleet_inbox.ready.notify_all();
+            }
+        })
+    });
 
     let stereo_inbox = inbox.clone();
     let _stereo = session
@@ -603,6 +815,10 @@ pub async fn serve(
                     .await;
                 continue;
             };
+            if !query_inbox.lock().ownership.owns(&robot) {
+                // Another server's robot: it answers; this one stays silent.
+                continue;
+            }
             let person_index = query
                 .parameters()
                 .get("person")
@@ -637,6 +853,9 @@ pub async fn serve(
     tokio::select! {
         () = shutdown => {}
         () = queries => {}
+    }
+    if let Some(task) = fleet_task {
+        task.abort();
     }
     inbox.stop.store(true, Ordering::Relaxed);
     inbox.ready.notify_all();

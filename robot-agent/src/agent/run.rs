@@ -79,6 +79,9 @@ pub struct AgentOptions {
     pub follow_when_answered: bool,
     /// Wraps the sink the camera frames go to.
     pub frame_sink: Option<SinkWrapper>,
+    /// Publish frames with zenoh's blocking congestion control instead of
+    /// dropping them when the link is busy (lock-step: every frame counts).
+    pub lossless_frames: bool,
     /// Stop once a finite camera source has ended (a simulated scenario's
     /// last frame); otherwise only `shutdown` stops the agent.
     pub stop_when_capture_ends: bool,
@@ -91,6 +94,7 @@ impl std::fmt::Debug for AgentOptions {
             .field("on_estimate_applied", &self.on_estimate_applied.is_some())
             .field("follow_when_answered", &self.follow_when_answered)
             .field("frame_sink", &self.frame_sink.is_some())
+            .field("lossless_frames", &self.lossless_frames)
             .field("stop_when_capture_ends", &self.stop_when_capture_ends)
             .finish()
     }
@@ -321,6 +325,7 @@ pub async fn run_agent_with(
         mut on_estimate_applied,
         follow_when_answered,
         frame_sink,
+        lossless_frames,
         stop_when_capture_ends,
     } = options;
     let keys = cfg.keys()?;
@@ -330,8 +335,16 @@ pub async fn run_agent_with(
     let streamer = match source {
         Some(source) => {
             let sink: Box<dyn FrameSink> = Box::new(
-                ZenohFrameSink::declare(&session, &keys)
-                    .map_err(|e| AgentError::Capture(e.to_string()))?,
+                ZenohFrameSink::declare_with(
+                    &session,
+                    &keys,
+                    if lossless_frames {
+                        zenoh::qos::CongestionControl::Block
+                    } else {
+                        zenoh::qos::CongestionControl::Drop
+                    },
+                )
+                .map_err(|e| AgentError::Capture(e.to_string()))?,
             );
             let sink = match frame_sink {
                 Some(wrap) => wrap(sink),

@@ -36,12 +36,23 @@ pub struct ZenohFrameSink {
 impl ZenohFrameSink {
     /// Declares the publisher (Drop, DataHigh) and a matching listener.
     pub fn declare(session: &zenoh::Session, keys: &RobotKeys) -> zenoh::Result<Self> {
+        Self::declare_with(session, keys, zenoh::qos::CongestionControl::Drop)
+    }
+
+    /// [`Self::declare`] with another congestion control: a lock-step
+    /// simulation waits for every frame anyway, and a frame zenoh drops on a
+    /// loaded machine would cost it a timeout, so it blocks instead.
+    pub fn declare_with(
+        session: &zenoh::Session,
+        keys: &RobotKeys,
+        congestion: zenoh::qos::CongestionControl,
+    ) -> zenoh::Result<Self> {
         let publisher = session
             .declare_publisher(keys.stereo())
             .encoding(zenoh::bytes::Encoding::from(
                 MessageKind::StereoFrame.encoding(),
             ))
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .congestion_control(congestion)
             .priority(zenoh::qos::Priority::DataHigh)
             .wait()?;
         let matching = Arc::new(AtomicBool::new(

@@ -696,6 +696,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
             }));
             options.clock = Clock::Sim(clock.clone());
             options.stop_when_capture_ends = true;
+            options.lossless_frames = true;
             Pacing::LockStep(gate)
         }
         None => Pacing::RealTime,

@@ -19,8 +19,10 @@
 #   - robot-agent scene report: report.json, range.png (distance vs time with
 #     undetected spans shaded, as the paper's Fig. 11, plus commanded speed),
 #     trajectory.png (top view) and summary.txt.
-# --lock-step makes every frame wait for its estimate (slower than real
-# time on a small CPU, but the server sees every frame).
+# --lock-step makes every frame wait for its estimate, at 5 Hz, on a virtual
+# clock shared by the simulated Pioneer, the agent and the cameras: time
+# stands still while the server works, so the run comes out the same on any
+# CPU (slower than real time on a small one; docs/simulation.md).
 set -Eeuo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -31,9 +33,9 @@ SCENARIO_ARG=straight-stop-restart
 LOCK_STEP=()
 for arg in "$@"; do
     case "$arg" in
-    --lock-step) LOCK_STEP=(--lock-step 10) ;;
+    --lock-step) LOCK_STEP=(--lock-step 10 --frame-rate-hz 5) ;;
     -h | --help)
-        sed -n '2,22p' "$0"
+        sed -n '2,24p' "$0"
         exit 0
         ;;
     *) SCENARIO_ARG="$arg" ;;
@@ -87,14 +89,20 @@ template_dir = "templates"
 EOF
 
 # On a small CPU-only machine the network answers about once a second,
-# 0.6-1.2 s after capture: the agent must wait that long for an estimate
-# before it calls the target stale (the defaults suit a GPU server).
-cat >"$OUT/agent.toml" <<EOF
+# 0.6-1.2 s after capture: in real time the agent must wait that long for an
+# estimate before it calls the target stale (the defaults suit a GPU server).
+# In lock-step no estimate is older than one frame in virtual time, so the
+# defaults apply.
+if ((${#LOCK_STEP[@]})); then
+    echo "# lock-step: the defaults" >"$OUT/agent.toml"
+else
+    cat >"$OUT/agent.toml" <<EOF
 [follow]
 estimate_timeout_s = 2.5
 estimate_slowdown_after_s = 1.5
 max_estimate_latency_s = 2.0
 EOF
+fi
 
 echo "demo: [2/4] perception server on $ENDPOINT"
 "$BIN/perception-server" run --config "$OUT/server.toml" --listen "$ENDPOINT" >"$OUT/server.log" 2>&1 &
@@ -126,5 +134,5 @@ echo "demo: [4/4] report"
     --component "robot-agent follow loop + ARCOS driver over a pty to the simulated Pioneer 3-AT" \
     --component "zenoh on loopback" \
     --component "simulated stereo cameras (real photos, exact pinhole geometry)" \
-    --out "$OUT" | sed 's/^/demo:   /' || fail "scene report"
+    "${LOCK_STEP[@]:2}" --out "$OUT" | sed 's/^/demo:   /' || fail "scene report"
 echo "demo: done; $OUT/{report.json,range.png,trajectory.png,summary.txt}"

@@ -9,5 +9,6 @@ pub mod fusion;
 pub mod ident;
 pub mod pose;
 pub mod preview;
+pub mod recording;
 pub mod server;
 pub mod track;

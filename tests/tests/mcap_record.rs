@@ -1,4 +1,4 @@
-//! `sf-record` (tests/src/bin/sf_record.rs) as a real process: it records a
+//! `perception-server record` as a real process: it records a
 //! real stereo pair, a target and a status published through
 //! `sf_shared::publish` into an MCAP file, which the `mcap` crate reads back:
 //! the JPEGs as `foxglove.CompressedImage` (base64 JSON, byte-identical), the
@@ -10,7 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use base64::Engine as _;
-use e2e_tests::real_image;
+use e2e_tests::{real_image, workspace_binary};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
@@ -39,26 +39,35 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
     let port = sf_shared::session::free_loopback_port().expect("free port");
     let endpoint = format!("tcp/127.0.0.1:{port}");
 
+    let server_bin = workspace_binary("perception-server");
+    assert!(
+        server_bin.is_file(),
+        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`; deploy/test.sh does)",
+        server_bin.display()
+    );
     let mut recorder = KillOnDrop(
-        Command::new(env!("CARGO_BIN_EXE_sf-record"))
+        Command::new(&server_bin)
             .args([
+                "record",
                 "--listen",
                 &endpoint,
                 "-k",
                 "follow/**",
                 "--count",
                 "3",
-                "-o",
+                "--out",
             ])
             .arg(&output)
             .stderr(Stdio::piped())
             .spawn()
-            .expect("start sf-record"),
+            .expect("start perception-server record"),
     );
     let mut stderr = BufReader::new(recorder.0.stderr.take().expect("stderr"));
     let mut ready = String::new();
-    stderr.read_line(&mut ready).expect("read sf-record stderr");
-    assert!(ready.contains("recording"), "sf-record said: {ready}");
+    stderr
+        .read_line(&mut ready)
+        .expect("read the recorder's stderr");
+    assert!(ready.contains("recording"), "the recorder said: {ready}");
 
     // The recorder's subscription is declared before we connect, so open()
     // returns knowing it and the first puts reach it.
@@ -131,17 +140,17 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
 
     let start = Instant::now();
     let status = loop {
-        if let Some(status) = recorder.0.try_wait().expect("wait sf-record") {
+        if let Some(status) = recorder.0.try_wait().expect("wait for the recorder") {
             break status;
         }
         assert!(
             start.elapsed() < Duration::from_secs(30),
-            "sf-record did not finish after 3 samples within 30 s"
+            "the recorder did not finish after 3 samples within 30 s"
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
     let rest: Vec<String> = stderr.lines().map_while(Result::ok).collect();
-    assert!(status.success(), "sf-record failed: {rest:?}");
+    assert!(status.success(), "the recorder failed: {rest:?}");
     session.close().await.expect("close");
 
     let bytes = std::fs::read(&output).expect("read the recording");

@@ -1,14 +1,134 @@
-//! `perception-server replay`: scaffolding; the MCAP engineer fills it in.
+//! `perception-server replay FILE.mcap`: feed a recorded run's stereo
+//! frames through the server's pipeline again ([`crate::recording::replay`])
+//! and compare the new estimates with the recorded ones.
+//!
+//! ```text
+//! perception-server replay run.mcap                              # writes run.replay.mcap
+//! perception-server replay run.mcap --config fast.toml --out fast.mcap --speed recorded
+//! perception-server replay run.mcap --template p3at-1=templates/p3at-1.json --json
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+
+use crate::calib::StereoCalibration;
+use crate::fastpath::{CropDetector, FastPathConfig};
+use crate::ident::Template;
+use crate::pose::pipeline::PosePipeline;
+use crate::recording::replay::{replay, ReplayOptions, Speed};
+use crate::recording::{McapWriter, Recording};
+use crate::server::{Perception, ServerConfig};
 
 /// Arguments of this command.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
-    /// The MCAP file.
+    /// The recording.
     #[arg(value_name = "FILE.mcap")]
-    pub file: std::path::PathBuf,
+    pub file: PathBuf,
+    /// Where to write the recording plus the new estimates (default:
+    /// `FILE.replay.mcap` next to it).
+    #[arg(short = 'o', long, value_name = "OUT.mcap")]
+    pub out: Option<PathBuf>,
+    /// The server's TOML config, as `run` takes it (fast_path, [fusion],
+    /// [track], [pose], calibration, templates); zenoh settings are ignored.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The template to identify with (`ROBOT=FILE.json`, or `FILE.json` for
+    /// every robot); over one attached to the recording (repeatable).
+    #[arg(long, value_name = "[ROBOT=]FILE.json")]
+    pub template: Vec<String>,
+    /// `max`: as fast as the pipeline goes; `recorded`: at the recorded pace.
+    #[arg(long, value_enum, default_value_t = Speed::Max)]
+    pub speed: Speed,
+    /// Print the summary as one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The server's per-pair pipeline as `run` builds it from its config.
+pub(crate) fn perception_for(config: &ServerConfig) -> anyhow::Result<Perception> {
+    let pose = PosePipeline::new(&config.pose).context("loading the pose network")?;
+    let (rig, rectification) = match &config.server.calibration {
+        Some(path) => {
+            let rectification = StereoCalibration::load(path)
+                .and_then(|c| c.rectification())
+                .with_context(|| format!("calibration {}", path.display()))?;
+            (rectification.rig, Some(rectification))
+        }
+        None => (config.rig.pinhole(), None),
+    };
+    let fast_path = if config.server.fast_path {
+        let crop = FastPathConfig {
+            min_range_m: config.fusion.min_range_m,
+            max_range_m: config.fusion.max_range_m,
+            ..FastPathConfig::default()
+        };
+        Some(CropDetector::new(&config.pose, crop).context("setting up the fast path")?)
+    } else {
+        None
+    };
+    Ok(Perception {
+        pose,
+        rig,
+        rectification,
+        fusion: config.fusion.clone(),
+        ident: config.ident.clone(),
+        fast_path,
+    })
 }
 
 /// Runs the command.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("{} is not built yet", args.file.display())
+    let config = match &args.config {
+        Some(path) => ServerConfig::load(path)
+            .with_context(|| format!("loading the server config {}", path.display()))?,
+        None => ServerConfig::default(),
+    };
+    let mut templates = BTreeMap::new();
+    let mut any_template = None;
+    for arg in &args.template {
+        match arg.split_once('=') {
+            Some((robot, file)) => {
+                templates.insert(robot.to_string(), Template::load(file.as_ref())?);
+            }
+            None => any_template = Some(Template::load(arg.as_ref())?),
+        }
+    }
+    let input = Recording::open(&args.file)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.file.with_extension("replay.mcap"));
+    anyhow::ensure!(
+        out != args.file,
+        "--out {} would overwrite the recording",
+        out.display()
+    );
+    let mut perception = perception_for(&config)?;
+    let mut output = McapWriter::create(&out)?;
+    let options = ReplayOptions {
+        config: &config,
+        templates,
+        any_template,
+        speed: args.speed,
+    };
+    let summary = match replay(&mut perception, &input, &mut output, &options) {
+        Ok(summary) => summary,
+        Err(err) => {
+            // Half an output file is worse than none.
+            drop(output);
+            let _ = std::fs::remove_file(&out);
+            return Err(err).with_context(|| format!("replaying {}", args.file.display()));
+        }
+    };
+    output.finish()?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!("{}", summary.summary());
+        println!("wrote {}", out.display());
+    }
+    Ok(())
 }

@@ -1,0 +1,590 @@
+//! Reading a recording back (the conventions are in [`super`]): every
+//! message in file order, with our messages decoded and each stereo frame
+//! rebuilt from its view and its two images.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use base64::Engine as _;
+use serde::Deserialize;
+use sf_shared::wire::{
+    CameraSettings, Command, RangeMethod, StereoFrame, StereoImages, TrackState,
+};
+
+use super::schema::{message_schema_name, COMPRESSED_IMAGE, TEMPLATE_MEDIA_TYPE};
+use super::{RecordingError, REPLAY_CHUNK};
+
+/// A whole recording in memory.
+#[derive(Debug)]
+pub struct Recording {
+    bytes: Vec<u8>,
+}
+
+/// A target estimate as recorded (JSON has no NaN: `None` where it was not finite).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RecordedEstimate {
+    /// The robot.
+    pub robot_id: String,
+    /// Sequence of the frame it answers.
+    pub frame_sequence: u64,
+    /// Capture time of that frame, ns since the Unix epoch.
+    pub capture_ns: u64,
+    /// Tracker state.
+    pub state: TrackState,
+    /// Range along the optical axes, metres.
+    pub range_m: Option<f64>,
+    /// Bearing, radians, positive left.
+    pub bearing_rad: Option<f64>,
+    /// Similarity to the template.
+    pub similarity: Option<f64>,
+    /// Flagged ambiguous.
+    pub ambiguous: bool,
+    /// How the range was obtained.
+    pub range_method: RangeMethod,
+}
+
+impl RecordedEstimate {
+    /// The range when the target was measured in its frame (not predicted).
+    pub fn measured_range_m(&self) -> Option<f64> {
+        let measured =
+            self.state == TrackState::Tracking && self.range_method != RangeMethod::Predicted;
+        self.range_m
+            .filter(|r| measured && r.is_finite() && *r > 0.0)
+    }
+}
+
+/// The parts of a robot status a report needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedStatus {
+    /// The robot.
+    pub robot_id: String,
+    /// When it was assembled, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    /// Commanded forward speed, m/s (`None` when not finite).
+    pub commanded_m_per_s: Option<f64>,
+}
+
+/// One message of the recording.
+#[derive(Debug)]
+pub struct Entry {
+    /// The message as stored (for copying).
+    pub message: mcap::Message<'static>,
+    /// What it is.
+    pub decoded: Decoded,
+}
+
+/// What a message is, as far as replay and report care.
+#[derive(Debug)]
+pub enum Decoded {
+    /// The last piece of a stereo frame arrived: the frame, rebuilt.
+    Frame {
+        /// The stereo key it was recorded on.
+        key: String,
+        /// The frame exactly as it was on the wire.
+        frame: Box<StereoFrame>,
+    },
+    /// A target estimate, as served (`replayed` false) or from a replay.
+    Estimate {
+        /// Made by `perception-server replay` (on a `.../replay` topic).
+        replayed: bool,
+        /// The estimate.
+        estimate: RecordedEstimate,
+    },
+    /// A robot status.
+    Status(RecordedStatus),
+    /// An operator command.
+    Command(Command),
+    /// Anything else (telemetry, a frame's view or an image not yet complete, previews).
+    Other,
+}
+
+/// A stereo frame's view: every field of the wire message but the images.
+#[derive(Debug, Deserialize)]
+struct FrameView {
+    robot_id: String,
+    sequence: u64,
+    left_capture_ns: u64,
+    right_capture_ns: u64,
+    camera: CameraView,
+    images: String,
+}
+
+/// Camera settings as JSON carries them (a NaN frame rate is `null`).
+#[derive(Debug, Deserialize)]
+struct CameraView {
+    width_px: u32,
+    height_px: u32,
+    frame_rate_hz: Option<f32>,
+    jpeg_quality: u8,
+    exposure: Option<f32>,
+}
+
+#[derive(Debug, Deserialize)]
+struct ImageView {
+    data: String,
+}
+
+#[derive(Debug, Deserialize)]
+struct StatusView {
+    robot_id: String,
+    stamp_ns: u64,
+    commanded: TwistView,
+}
+
+#[derive(Debug, Deserialize)]
+struct TwistView {
+    linear_m_per_s: Option<f64>,
+}
+
+/// A frame whose view has been read, waiting for its images.
+#[derive(Debug)]
+struct PendingFrame {
+    view: FrameView,
+    left: Option<Vec<u8>>,
+    right: Option<Vec<u8>>,
+}
+
+impl PendingFrame {
+    fn wants(&self, left: bool) -> bool {
+        match self.view.images.as_str() {
+            "pair" => true,
+            "left" => left,
+            _ => !left,
+        }
+    }
+
+    /// The frame, once every image it carries is here.
+    fn complete(&mut self) -> Option<StereoFrame> {
+        let images = match self.view.images.as_str() {
+            "pair" => {
+                if self.left.is_none() || self.right.is_none() {
+                    return None;
+                }
+                StereoImages::Pair {
+                    left_jpeg: self.left.take()?,
+                    right_jpeg: self.right.take()?,
+                }
+            }
+            "left" => StereoImages::Left(self.left.take()?),
+            _ => StereoImages::Right(self.right.take()?),
+        };
+        let view = &self.view;
+        Some(StereoFrame {
+            robot_id: view.robot_id.clone(),
+            sequence: view.sequence,
+            left_capture_ns: view.left_capture_ns,
+            right_capture_ns: view.right_capture_ns,
+            camera: CameraSettings {
+                width_px: view.camera.width_px,
+                height_px: view.camera.height_px,
+                frame_rate_hz: view.camera.frame_rate_hz.unwrap_or(f32::NAN),
+                jpeg_quality: view.camera.jpeg_quality,
+                exposure: view.camera.exposure,
+            },
+            images,
+        })
+    }
+}
+
+impl Recording {
+    /// Reads `path` whole.
+    pub fn open(path: &Path) -> Result<Self, RecordingError> {
+        let bytes = std::fs::read(path).map_err(|cause| RecordingError::Io {
+            path: path.to_path_buf(),
+            cause,
+        })?;
+        Self::from_bytes(bytes)
+    }
+
+    /// A recording from its bytes; refuses what does not start as MCAP.
+    pub fn from_bytes(bytes: Vec<u8>) -> Result<Self, RecordingError> {
+        // The reader only notices a wrong start when it is iterated.
+        if !bytes.starts_with(mcap::MAGIC) {
+            return Err(RecordingError::Mcap {
+                context: "the first 8 bytes".into(),
+                cause: mcap::McapError::BadMagic,
+            });
+        }
+        mcap::MessageStream::new(&bytes).map_err(RecordingError::mcap("reading the header"))?;
+        Ok(Self { bytes })
+    }
+
+    /// The file's bytes.
+    pub fn bytes(&self) -> &[u8] {
+        &self.bytes
+    }
+
+    /// Every message in file order. A damaged file yields its readable
+    /// messages, then one error naming where it broke; then the iterator ends.
+    pub fn entries(&self) -> Result<Entries<'_>, RecordingError> {
+        Ok(Entries {
+            stream: mcap::MessageStream::new(&self.bytes)
+                .map_err(RecordingError::mcap("reading the header"))?,
+            pending: HashMap::new(),
+            index: 0,
+            failed: false,
+            dropped_frames: 0,
+        })
+    }
+
+    /// Attachments named `template/<robot>.json`: robot and JSON text. A file
+    /// without a summary (cut short) has none that can be found.
+    pub fn templates(&self) -> Vec<(String, String)> {
+        let Ok(Some(summary)) = mcap::Summary::read(&self.bytes) else {
+            return Vec::new();
+        };
+        summary
+            .attachment_indexes
+            .iter()
+            .filter(|index| index.media_type == TEMPLATE_MEDIA_TYPE)
+            .filter_map(|index| {
+                let robot = index
+                    .name
+                    .strip_prefix("template/")?
+                    .strip_suffix(".json")?
+                    .to_string();
+                let attachment = mcap::read::attachment(&self.bytes, index).ok()?;
+                Some((robot, String::from_utf8(attachment.data.into_owned()).ok()?))
+            })
+            .collect()
+    }
+}
+
+/// The iterator of [`Recording::entries`].
+pub struct Entries<'a> {
+    stream: mcap::MessageStream<'a>,
+    pending: HashMap<String, PendingFrame>,
+    index: u64,
+    failed: bool,
+    dropped_frames: u64,
+}
+
+impl std::fmt::Debug for Entries<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Entries")
+            .field("index", &self.index)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Entries<'_> {
+    /// Frames whose view was read but whose images never (all) came.
+    pub fn dropped_frames(&self) -> u64 {
+        self.dropped_frames + self.pending.len() as u64
+    }
+
+    fn decode(&mut self, message: &mcap::Message<'_>) -> Result<Decoded, RecordingError> {
+        let topic = message.channel.topic.as_str();
+        let schema = message
+            .channel
+            .schema
+            .as_ref()
+            .map_or("", |s| s.name.as_str());
+        let bad = |reason: String| RecordingError::BadMessage {
+            topic: topic.to_string(),
+            index: self.index,
+            reason,
+        };
+        let json = |data: &[u8]| -> Result<serde_json::Value, RecordingError> {
+            serde_json::from_slice(data).map_err(|e| bad(format!("not JSON: {e}")))
+        };
+        if schema == message_schema_name("StereoFrame") {
+            let view: FrameView = serde_json::from_value(json(&message.data)?)
+                .map_err(|e| bad(format!("not a stereo frame view: {e}")))?;
+            let pending = PendingFrame {
+                view,
+                left: None,
+                right: None,
+            };
+            if self.pending.insert(topic.to_string(), pending).is_some() {
+                self.dropped_frames += 1;
+            }
+            return Ok(Decoded::Other);
+        }
+        if schema == COMPRESSED_IMAGE {
+            let (stereo_key, left) = match topic.rsplit_once('/') {
+                Some((key, "left")) => (key, true),
+                Some((key, "right")) => (key, false),
+                _ => return Ok(Decoded::Other),
+            };
+            let Some(pending) = self.pending.get_mut(stereo_key) else {
+                return Ok(Decoded::Other);
+            };
+            let stamp = if left {
+                pending.view.left_capture_ns
+            } else {
+                pending.view.right_capture_ns
+            };
+            if !pending.wants(left) || message.publish_time != stamp {
+                return Ok(Decoded::Other);
+            }
+            let image: ImageView = serde_json::from_slice(&message.data)
+                .map_err(|e| bad(format!("not a CompressedImage: {e}")))?;
+            let jpeg = base64::engine::general_purpose::STANDARD
+                .decode(image.data.as_bytes())
+                .map_err(|e| bad(format!("image data is not base64: {e}")))?;
+            if left {
+                pending.left = Some(jpeg);
+            } else {
+                pending.right = Some(jpeg);
+            }
+            let Some(frame) = pending.complete() else {
+                return Ok(Decoded::Other);
+            };
+            let key = stereo_key.to_string();
+            self.pending.remove(&key);
+            return Ok(Decoded::Frame {
+                key,
+                frame: Box::new(frame),
+            });
+        }
+        if schema == message_schema_name("TargetEstimate") {
+            let estimate: RecordedEstimate = serde_json::from_value(json(&message.data)?)
+                .map_err(|e| bad(format!("not a target estimate view: {e}")))?;
+            let replayed = topic.rsplit('/').next() == Some(REPLAY_CHUNK);
+            return Ok(Decoded::Estimate { replayed, estimate });
+        }
+        if schema == message_schema_name("RobotStatus") {
+            let status: StatusView = serde_json::from_value(json(&message.data)?)
+                .map_err(|e| bad(format!("not a robot status view: {e}")))?;
+            return Ok(Decoded::Status(RecordedStatus {
+                robot_id: status.robot_id,
+                stamp_ns: status.stamp_ns,
+                commanded_m_per_s: status.commanded.linear_m_per_s,
+            }));
+        }
+        if schema == message_schema_name("Command") {
+            let command: Command = serde_json::from_value(json(&message.data)?)
+                .map_err(|e| bad(format!("not a command view: {e}")))?;
+            return Ok(Decoded::Command(command));
+        }
+        Ok(Decoded::Other)
+    }
+}
+
+impl Iterator for Entries<'_> {
+    type Item = Result<Entry, RecordingError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        let message = match self.stream.next()? {
+            Ok(message) => message,
+            Err(cause) => {
+                self.failed = true;
+                return Some(Err(RecordingError::Mcap {
+                    context: format!("after {} messages", self.index),
+                    cause,
+                }));
+            }
+        };
+        let decoded = self.decode(&message);
+        self.index += 1;
+        Some(match decoded {
+            Ok(decoded) => Ok(Entry { message, decoded }),
+            Err(err) => {
+                self.failed = true;
+                Err(err)
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::McapWriter;
+    use sf_shared::wire::{
+        AnyMessage, CommandAction, ControllerState, Pose2D, RobotStatus, StageTimings,
+        TargetEstimate, Twist2D,
+    };
+    use std::io::Cursor;
+
+    fn frame(sequence: u64, images: StereoImages) -> StereoFrame {
+        StereoFrame {
+            robot_id: "r1".into(),
+            sequence,
+            left_capture_ns: 1_700_000_000_123_000_000 + sequence,
+            right_capture_ns: 1_700_000_000_123_400_000 + sequence,
+            camera: CameraSettings {
+                width_px: 640,
+                height_px: 480,
+                frame_rate_hz: 15.0,
+                jpeg_quality: 80,
+                exposure: Some(0.1),
+            },
+            images,
+        }
+    }
+
+    fn pair(sequence: u64) -> StereoFrame {
+        frame(
+            sequence,
+            StereoImages::Pair {
+                left_jpeg: vec![0xFF, 0xD8, 1, 2, 3, sequence as u8],
+                right_jpeg: vec![0xFF, 0xD8, 9, 8, sequence as u8],
+            },
+        )
+    }
+
+    fn estimate(range_m: f64) -> TargetEstimate {
+        TargetEstimate {
+            robot_id: "r1".into(),
+            frame_sequence: 1,
+            capture_ns: 42,
+            state: TrackState::Tracking,
+            range_m,
+            bearing_rad: 0.1,
+            sigma_range_m: 0.05,
+            sigma_bearing_rad: 0.01,
+            similarity: 0.9,
+            ambiguous: false,
+            range_method: RangeMethod::Keypoints,
+            timings: StageTimings::default(),
+        }
+    }
+
+    /// Two pairs, a left half, an estimate, a NaN estimate, a status, a command, a template.
+    fn recording() -> Vec<u8> {
+        let mut writer = McapWriter::new(Cursor::new(Vec::new())).expect("writer");
+        let messages = [
+            AnyMessage::StereoFrame(pair(1)),
+            AnyMessage::TargetEstimate(estimate(2.5)),
+            AnyMessage::StereoFrame(pair(2)),
+            AnyMessage::TargetEstimate(estimate(f64::NAN)),
+            AnyMessage::StereoFrame(frame(3, StereoImages::Left(vec![0xFF, 0xD8, 7]))),
+            AnyMessage::RobotStatus(RobotStatus {
+                robot_id: "r1".into(),
+                stamp_ns: 77,
+                pose: Pose2D::default(),
+                velocity: Twist2D::default(),
+                commanded: Twist2D {
+                    linear_m_per_s: 0.4,
+                    angular_rad_per_s: 0.0,
+                },
+                battery_v: 12.0,
+                stall_left: false,
+                stall_right: false,
+                bumpers: 0,
+                motors_enabled: true,
+                hardware_estop: false,
+                link_up: true,
+                controller: ControllerState::Idle,
+            }),
+            AnyMessage::Command(Command {
+                robot_id: "r1".into(),
+                operator: "test".into(),
+                issued_ns: 5,
+                action: CommandAction::EnrollTarget {
+                    person_index: Some(2),
+                },
+            }),
+        ];
+        for (i, message) in messages.iter().enumerate() {
+            let key = match message {
+                AnyMessage::StereoFrame(_) => "follow/r1/stereo",
+                AnyMessage::TargetEstimate(_) => "follow/r1/target",
+                AnyMessage::RobotStatus(_) => "follow/r1/status",
+                _ => "follow/r1/cmd",
+            };
+            writer
+                .write_message(key, message, 1000 + i as u64)
+                .expect("write");
+        }
+        writer
+            .write_estimate("follow/r1/target/replay", &estimate(2.4), 2000)
+            .expect("replayed");
+        writer
+            .attach_template("r1", "{\"t\":1}", 3000)
+            .expect("attach");
+        writer.finish().expect("finish").into_inner()
+    }
+
+    #[test]
+    fn frames_estimates_status_commands_and_templates_read_back_exactly() {
+        let recording = Recording::from_bytes(recording()).expect("open");
+        let mut frames = Vec::new();
+        let mut estimates = Vec::new();
+        let mut statuses = Vec::new();
+        let mut commands = Vec::new();
+        for entry in recording.entries().expect("entries") {
+            match entry.expect("entry").decoded {
+                Decoded::Frame { key, frame } => {
+                    assert_eq!(key, "follow/r1/stereo");
+                    frames.push(*frame);
+                }
+                Decoded::Estimate { replayed, estimate } => estimates.push((replayed, estimate)),
+                Decoded::Status(s) => statuses.push(s),
+                Decoded::Command(c) => commands.push(c),
+                Decoded::Other => {}
+            }
+        }
+        assert_eq!(
+            frames,
+            vec![
+                pair(1),
+                pair(2),
+                frame(3, StereoImages::Left(vec![0xFF, 0xD8, 7]))
+            ]
+        );
+        assert_eq!(estimates.len(), 3);
+        assert_eq!(estimates[0].1.measured_range_m(), Some(2.5));
+        assert_eq!(estimates[1].1.range_m, None);
+        assert_eq!(estimates[1].1.measured_range_m(), None);
+        assert!(!estimates[1].0);
+        assert!(estimates[2].0, "the replay topic marks replayed estimates");
+        assert_eq!(statuses[0].commanded_m_per_s, Some(0.4));
+        assert_eq!(
+            commands[0].action,
+            CommandAction::EnrollTarget {
+                person_index: Some(2)
+            }
+        );
+        assert_eq!(
+            recording.templates(),
+            vec![("r1".to_string(), "{\"t\":1}".to_string())]
+        );
+    }
+
+    #[test]
+    fn garbage_is_refused_at_open_with_a_clear_error() {
+        for bytes in [
+            Vec::new(),
+            b"not an mcap file at all".to_vec(),
+            vec![0x89; 40],
+        ] {
+            let err = Recording::from_bytes(bytes).unwrap_err().to_string();
+            assert!(err.contains("not a readable MCAP file"), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_truncated_or_corrupted_file_gives_its_messages_then_an_error_never_a_panic() {
+        let whole = recording();
+        let mut cut_errors = 0;
+        for cut in (9..whole.len()).step_by(7) {
+            let Ok(recording) = Recording::from_bytes(whole[..cut].to_vec()) else {
+                continue;
+            };
+            let results: Vec<_> = recording.entries().expect("entries").collect();
+            let errors = results.iter().filter(|r| r.is_err()).count();
+            assert!(errors <= 1, "at most one error, then the end");
+            if let Some(Err(err)) = results.last() {
+                assert!(err.to_string().contains("MCAP"), "{err}");
+                cut_errors += 1;
+            }
+            let _ = recording.templates();
+        }
+        assert!(cut_errors > 10, "cuts must be reported ({cut_errors})");
+        // Flipped bytes anywhere: an error or fewer frames, never a panic.
+        for at in (8..whole.len() - 8).step_by(13) {
+            let mut bytes = whole.clone();
+            bytes[at] ^= 0x5A;
+            if let Ok(recording) = Recording::from_bytes(bytes) {
+                let _ = recording.entries().map(|e| e.count());
+                let _ = recording.templates();
+            }
+        }
+    }
+}

@@ -1,0 +1,317 @@
+//! Feeding a recording's stereo frames through the server's per-pair
+//! pipeline again ([`Perception::process`]), writing a copy of the
+//! recording with the new estimates on `follow/<r>/target/replay`.
+//!
+//! Frames go through the same pairer as live (split halves are joined), in
+//! file order; every pair is processed (live, a busy server skips to the
+//! newest pair, so the replay answers more frames than the recording holds
+//! estimates for). Recorded `EnrollTarget` commands are enrolled again from
+//! the replay's last frame, as the server does; the template file is never
+//! written.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use sf_shared::keys::RobotKeys;
+use sf_shared::pairing::{FramePairer, PairerConfig};
+use sf_shared::wire::{CommandAction, StereoFrame};
+
+use super::compare::{Comparison, Verdict};
+use super::read::{Decoded, Recording};
+use super::{replay_topic, McapWriter, RecordingError, REPLAY_CHUNK};
+use crate::ident::Template;
+use crate::server::{Perception, RobotState, ServerConfig};
+
+/// How fast frames are fed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Speed {
+    /// As fast as the pipeline goes.
+    Max,
+    /// At the pace they were received (log times).
+    Recorded,
+}
+
+/// Where a robot's template came from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TemplateOrigin {
+    /// `--template`.
+    Given,
+    /// Attached to the recording.
+    Recording,
+    /// The server config's template file.
+    Config,
+    /// None: estimates say `no_template` until an enrolment command.
+    None,
+}
+
+/// A robot's part of the summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotSummary {
+    /// Where its first template came from.
+    pub template: TemplateOrigin,
+    /// Enrolment commands replayed, and how many made a template.
+    pub enrolments: (u64, u64),
+    /// Pairs that produced no estimate, by counter name.
+    pub frame_errors: BTreeMap<String, u64>,
+    /// Recorded against replayed.
+    pub comparison: Comparison,
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReplaySummary {
+    /// Messages in the recording.
+    pub messages: u64,
+    /// Stereo frames rebuilt from it (halves count once each).
+    pub frames: u64,
+    /// Complete pairs processed.
+    pub pairs: u64,
+    /// Frames whose images were missing.
+    pub incomplete_frames: u64,
+    /// Speed asked for.
+    pub speed: Speed,
+    /// Wall time of the replay, seconds.
+    pub wall_s: f64,
+    /// Pairs per second of wall time.
+    pub pairs_per_s: f64,
+    /// Per robot.
+    pub robots: BTreeMap<String, RobotSummary>,
+}
+
+impl ReplaySummary {
+    /// A few lines for a terminal.
+    pub fn summary(&self) -> String {
+        let mut text = format!(
+            "replayed {} pairs ({} frames, {} incomplete) of {} messages in {:.1} s: {:.2} pairs/s ({:?} speed)",
+            self.pairs,
+            self.frames,
+            self.incomplete_frames,
+            self.messages,
+            self.wall_s,
+            self.pairs_per_s,
+            self.speed,
+        );
+        for (robot, r) in &self.robots {
+            text.push_str(&format!(
+                "\n{robot}: template {:?}, enrolments {}/{}, {}",
+                r.template,
+                r.enrolments.1,
+                r.enrolments.0,
+                r.comparison.summary()
+            ));
+            if !r.frame_errors.is_empty() {
+                text.push_str(&format!(
+                    "; frames without an estimate {:?}",
+                    r.frame_errors
+                ));
+            }
+        }
+        text
+    }
+}
+
+/// The settings of one replay.
+#[derive(Debug)]
+pub struct ReplayOptions<'a> {
+    /// The server config (tracker, templates, robot limit).
+    pub config: &'a ServerConfig,
+    /// Templates given by robot.
+    pub templates: BTreeMap<String, Template>,
+    /// A template for every robot without its own.
+    pub any_template: Option<Template>,
+    /// Pace.
+    pub speed: Speed,
+}
+
+struct Robot {
+    state: RobotState,
+    origin: TemplateOrigin,
+    enrolments: (u64, u64),
+    frame_errors: BTreeMap<String, u64>,
+    recorded: Vec<Verdict>,
+    replayed: Vec<Verdict>,
+}
+
+struct Replayer<'a> {
+    options: &'a ReplayOptions<'a>,
+    attached: BTreeMap<String, Template>,
+    robots: BTreeMap<String, Robot>,
+}
+
+impl Replayer<'_> {
+    fn robot(&mut self, robot_id: &str) -> &mut Robot {
+        let options = self.options;
+        let attached = &self.attached;
+        self.robots.entry(robot_id.to_string()).or_insert_with(|| {
+            let config_path = options.config.template_path(robot_id);
+            let (template, origin) = if let Some(t) = options.templates.get(robot_id) {
+                (Some(t.clone()), TemplateOrigin::Given)
+            } else if let Some(t) = attached.get(robot_id) {
+                (Some(t.clone()), TemplateOrigin::Recording)
+            } else if let Some(t) = options.any_template.as_ref() {
+                (Some(t.clone()), TemplateOrigin::Given)
+            } else if let Some(t) = config_path
+                .filter(|p| p.is_file())
+                .and_then(|p| Template::load(&p).ok())
+            {
+                (Some(t), TemplateOrigin::Config)
+            } else {
+                (None, TemplateOrigin::None)
+            };
+            // No template path: replayed enrolments must not overwrite a file.
+            let mut state = RobotState::new(robot_id, None, &options.config.track);
+            if let Some(template) = template {
+                state.set_template(template);
+            }
+            Robot {
+                state,
+                origin,
+                enrolments: (0, 0),
+                frame_errors: BTreeMap::new(),
+                recorded: Vec::new(),
+                replayed: Vec::new(),
+            }
+        })
+    }
+}
+
+/// Replays `input` through `perception` into `output` (a copy of `input`
+/// plus the new estimates; an earlier replay's estimates are not copied).
+pub fn replay<W: Write + Seek>(
+    perception: &mut Perception,
+    input: &Recording,
+    output: &mut McapWriter<W>,
+    options: &ReplayOptions<'_>,
+) -> Result<ReplaySummary, RecordingError> {
+    let mut attached = BTreeMap::new();
+    for (robot, text) in input.templates() {
+        let origin = std::path::PathBuf::from(super::template_attachment(&robot));
+        match Template::from_json(&text, &origin) {
+            Ok(template) => {
+                attached.insert(robot, template);
+            }
+            Err(err) => tracing::warn!(robot, "attached template unreadable: {err}"),
+        }
+    }
+    let now_ns = sf_shared::unix_time_ns();
+    // The output is self-contained: the templates it was replayed with
+    // (a given one over the recording's own).
+    let mut used = attached.clone();
+    used.extend(options.templates.clone());
+    for (robot, template) in &used {
+        output.attach_template(robot, &template.to_json(), now_ns)?;
+    }
+    let mut replayer = Replayer {
+        options,
+        attached,
+        robots: BTreeMap::new(),
+    };
+    let mut pairer = FramePairer::new(PairerConfig {
+        max_robots: options.config.server.max_robots,
+        ..PairerConfig::default()
+    });
+    let start = Instant::now();
+    let mut first_log_ns: Option<u64> = None;
+    let (mut messages, mut frames, mut pairs) = (0u64, 0u64, 0u64);
+    let mut entries = input.entries()?;
+    for entry in entries.by_ref() {
+        let entry = entry?;
+        messages += 1;
+        let topic = entry.message.channel.topic.as_str();
+        if topic.rsplit('/').next() != Some(REPLAY_CHUNK) {
+            output.copy(&entry.message)?;
+        }
+        match entry.decoded {
+            Decoded::Frame { key: _, frame } => {
+                frames += 1;
+                let log_ns = entry.message.log_time;
+                let Some(pair) = pairer.accept(*frame) else {
+                    continue;
+                };
+                if options.speed == Speed::Recorded {
+                    let t0 = *first_log_ns.get_or_insert(log_ns);
+                    let due = start + Duration::from_nanos(log_ns.saturating_sub(t0));
+                    std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                }
+                pairs += 1;
+                process(perception, &mut replayer, output, &pair, log_ns)?;
+            }
+            Decoded::Estimate {
+                replayed: false,
+                estimate,
+            } => {
+                let verdict = Verdict::from(&estimate);
+                replayer.robot(&estimate.robot_id).recorded.push(verdict);
+            }
+            Decoded::Command(command) => {
+                if let CommandAction::EnrollTarget { person_index } = command.action {
+                    let robot = replayer.robot(&command.robot_id);
+                    let reply = perception.enrol(&mut robot.state, person_index);
+                    robot.enrolments.0 += 1;
+                    robot.enrolments.1 += u64::from(reply.ok);
+                }
+            }
+            _ => {}
+        }
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    Ok(ReplaySummary {
+        messages,
+        frames,
+        pairs,
+        incomplete_frames: entries.dropped_frames(),
+        speed: options.speed,
+        wall_s,
+        pairs_per_s: if wall_s > 0.0 {
+            pairs as f64 / wall_s
+        } else {
+            0.0
+        },
+        robots: replayer
+            .robots
+            .into_iter()
+            .map(|(id, r)| {
+                let comparison = Comparison::of(&r.recorded, &r.replayed);
+                (
+                    id,
+                    RobotSummary {
+                        template: r.origin,
+                        enrolments: r.enrolments,
+                        frame_errors: r.frame_errors,
+                        comparison,
+                    },
+                )
+            })
+            .collect(),
+    })
+}
+
+fn process<W: Write + Seek>(
+    perception: &mut Perception,
+    replayer: &mut Replayer<'_>,
+    output: &mut McapWriter<W>,
+    pair: &StereoFrame,
+    log_ns: u64,
+) -> Result<(), RecordingError> {
+    let robot = replayer.robot(&pair.robot_id);
+    match perception.process(&mut robot.state, pair, Instant::now()) {
+        Ok(estimate) => {
+            robot.replayed.push(Verdict::from(&estimate));
+            // A robot id the keys refuse cannot have been recorded from zenoh.
+            if let Ok(keys) = RobotKeys::new(&pair.robot_id) {
+                output.write_estimate(&replay_topic(&keys.target()), &estimate, log_ns)?;
+            }
+        }
+        Err(err) => {
+            *robot
+                .frame_errors
+                .entry(err.counter().to_string())
+                .or_insert(0) += 1;
+        }
+    }
+    Ok(())
+}

@@ -450,6 +450,31 @@ mod tests {
     }
 
     #[test]
+    fn a_clocked_gate_pauses_per_frame_and_only_that_frames_answer_resumes() {
+        let clock = SimClock::new();
+        let gate = LockStepGate::new(Duration::from_millis(20)).with_clock(clock.clone());
+        let first = gate.pause_for_frame(&clock);
+        assert!(clock.is_paused());
+        assert_eq!(
+            clock.now_ns(),
+            first,
+            "the frame's stamp is the frozen time"
+        );
+        gate.answered(first);
+        assert!(!clock.is_paused());
+        std::thread::sleep(Duration::from_millis(5));
+        let second = gate.pause_for_frame(&clock);
+        assert!(second > first);
+        // A late answer to the first frame must not let time run on.
+        gate.answered(first);
+        assert!(clock.is_paused());
+        assert!(!gate.wait_for(second), "not answered: the timeout passes");
+        gate.give_up_on_frame(&clock);
+        assert!(!clock.is_paused());
+        assert_eq!(clock.pauses(), 2);
+    }
+
+    #[test]
     fn gate_wakes_a_waiting_thread() {
         let gate = LockStepGate::new(Duration::from_secs(30));
         let waiter = {

@@ -476,6 +476,17 @@ async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
         "plot pixels: recorded {green}, replayed {blue}, speed {orange}"
     );
 
+    // To look at the files: SF_KEEP_MCAP_DIR=/some/dir keeps copies.
+    if let Some(keep) = std::env::var_os("SF_KEEP_MCAP_DIR") {
+        let keep = PathBuf::from(keep);
+        std::fs::create_dir_all(&keep).expect("keep dir");
+        for file in [&recording, &replayed_file, &fast_file, &png] {
+            if let Some(name) = file.file_name() {
+                std::fs::copy(file, keep.join(name)).expect("keep a copy");
+            }
+        }
+    }
+
     // 5. Damaged files: a clear error, exit status 2, no panic.
     let bytes = std::fs::read(&recording).expect("read");
     let half = dir.path().join("half.mcap");

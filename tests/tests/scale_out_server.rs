@@ -142,6 +142,8 @@ struct Seen {
     alive: BTreeMap<String, Vec<(bool, Instant)>>,
     /// Per robot: estimates (frame sequence, state, range, when received).
     estimates: BTreeMap<String, Vec<(u64, TrackState, f64, Instant)>>,
+    /// Per robot: the last frame sequence published.
+    published: BTreeMap<String, u64>,
 }
 
 type Shared = Arc<Mutex<Seen>>;
@@ -312,6 +314,7 @@ async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_kille
             .expect("robot session");
         robot_sessions.push(session.clone());
         let scenes = scenes.clone();
+        let seen_in = seen.clone();
         tasks.push(tokio::spawn(async move {
             let key = RobotKeys::new(robot).expect("robot id").stereo();
             for sequence in 1u64.. {
@@ -319,6 +322,7 @@ async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_kille
                 if session.put(key.clone(), payload).await.is_err() {
                     break;
                 }
+                lock(&seen_in).published.insert(robot.to_string(), sequence);
                 tokio::time::sleep(Duration::from_millis(250)).await;
             }
         }));
@@ -436,6 +440,9 @@ async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_kille
     dead.0.kill().expect("SIGKILL the victim");
     let killed_at = Instant::now();
     let _ = dead.0.wait();
+    // Frames published from now on can only be answered by the survivor
+    // (an estimate received just after the kill may still be the victim's).
+    let after_kill: BTreeMap<String, u64> = lock(&seen).published.clone();
 
     wait_for(
         "the survivor serves every robot, alone",
@@ -453,19 +460,23 @@ async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_kille
     .await;
     // Each moved robot: its token went away and came back, then estimates.
     for robot in &moved {
-        let first_estimate = wait_for(
+        let first_new = after_kill.get(*robot).copied().unwrap_or(0);
+        let survivors_estimate = |seen: &Seen| {
+            seen.estimates.get(*robot).and_then(|l| {
+                l.iter()
+                    .find(|(sequence, ..)| *sequence > first_new)
+                    .map(|(.., at)| *at)
+            })
+        };
+        wait_for(
             &format!("an estimate of {robot} from the survivor"),
-            HANDOVER_BOUND,
+            HANDOVER_BOUND.saturating_sub(killed_at.elapsed()),
             &logs,
-            || {
-                lock(&seen)
-                    .estimates
-                    .get(*robot)
-                    .is_some_and(|l| l.iter().any(|(_, _, _, at)| *at > killed_at))
-            },
+            || survivors_estimate(&lock(&seen)).is_some(),
         )
         .await;
         let seen = lock(&seen);
+        let first_estimate = survivors_estimate(&seen).map_or(Duration::ZERO, |at| at - killed_at);
         let events: Vec<(bool, f64)> = seen.alive[*robot]
             .iter()
             .filter(|(_, at)| *at >= killed_at)

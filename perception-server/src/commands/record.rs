@@ -116,7 +116,7 @@ async fn record(args: Args) -> anyhow::Result<()> {
     let deadline = args
         .duration
         .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
-    let shutdown = shutdown_signal();
+    let shutdown = super::run::shutdown_signal();
     tokio::pin!(shutdown);
     let (mut recorded, mut skipped) = (0u64, 0u64);
     loop {
@@ -154,20 +154,4 @@ async fn record(args: Args) -> anyhow::Result<()> {
     );
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     Ok(())
-}
-
-/// Completes on SIGINT or SIGTERM (the recording is finished, not cut).
-async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        if let Ok(mut terminate) = signal(SignalKind::terminate()) {
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = terminate.recv() => {}
-            }
-            return;
-        }
-    }
-    let _ = tokio::signal::ctrl_c().await;
 }

@@ -13,13 +13,10 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 
-use crate::calib::StereoCalibration;
-use crate::fastpath::{CropDetector, FastPathConfig};
 use crate::ident::Template;
-use crate::pose::pipeline::PosePipeline;
 use crate::recording::replay::{replay, ReplayOptions, Speed};
 use crate::recording::{McapWriter, Recording};
-use crate::server::{Perception, ServerConfig};
+use crate::server::ServerConfig;
 
 /// Arguments of this command.
 #[derive(Debug, Clone, clap::Args)]
@@ -45,38 +42,6 @@ pub struct Args {
     /// Print the summary as one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
-}
-
-/// The server's per-pair pipeline as `run` builds it from its config.
-pub(crate) fn perception_for(config: &ServerConfig) -> anyhow::Result<Perception> {
-    let pose = PosePipeline::new(&config.pose).context("loading the pose network")?;
-    let (rig, rectification) = match &config.server.calibration {
-        Some(path) => {
-            let rectification = StereoCalibration::load(path)
-                .and_then(|c| c.rectification())
-                .with_context(|| format!("calibration {}", path.display()))?;
-            (rectification.rig, Some(rectification))
-        }
-        None => (config.rig.pinhole(), None),
-    };
-    let fast_path = if config.server.fast_path {
-        let crop = FastPathConfig {
-            min_range_m: config.fusion.min_range_m,
-            max_range_m: config.fusion.max_range_m,
-            ..FastPathConfig::default()
-        };
-        Some(CropDetector::new(&config.pose, crop).context("setting up the fast path")?)
-    } else {
-        None
-    };
-    Ok(Perception {
-        pose,
-        rig,
-        rectification,
-        fusion: config.fusion.clone(),
-        ident: config.ident.clone(),
-        fast_path,
-    })
 }
 
 /// Runs the command.
@@ -106,7 +71,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--out {} would overwrite the recording",
         out.display()
     );
-    let mut perception = perception_for(&config)?;
+    let mut perception =
+        crate::server::service::perception(&config).context("building the pipeline")?;
     let mut output = McapWriter::create(&out)?;
     let options = ReplayOptions {
         config: &config,

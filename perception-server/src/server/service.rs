@@ -650,7 +650,9 @@ impl Worker {
 }
 
 /// Loads what the worker needs: the network, and the rig or calibration.
-fn perception(config: &ServerConfig) -> Result<Perception, ServiceError> {
+/// The per-pair pipeline a server with `config` runs (pose network,
+/// rig or calibration, fast path); `replay` builds the same one.
+pub fn perception(config: &ServerConfig) -> Result<Perception, ServiceError> {
     let pose = PosePipeline::new(&config.pose)?;
     let (rig, rectification) = match &config.server.calibration {
         Some(path) => {

@@ -130,7 +130,7 @@ cat <<EOF
         messages: ["liveliness_token"],
         flows: ["ingress"],
         permission: "allow",
-        key_exprs: ["follow/*/alive/perception-server", "follow/_servers/alive/*"],
+        key_exprs: ["follow/*/alive/perception-server", "follow/_servers/alive/*", "follow/_servers/serving/*/*"],
       },
       {
         id: "server-receives",

@@ -22,6 +22,9 @@ stage() {
     echo "test: <== $STAGE ok ($((SECONDS - t)) s)"
 }
 
+# Every test runs, so setup also builds the REST router that
+# tests/tests/rest_tap.rs needs (~10 CPU-minutes cold, seconds after).
+export SF_REST_ROUTER=${SF_REST_ROUTER:-1}
 stage setup bash deploy/setup.sh
 [[ -x $HOME/.cargo/bin/cargo ]] && export PATH="$HOME/.cargo/bin:$PATH"
 if [[ ${CI:-} == true ]]; then

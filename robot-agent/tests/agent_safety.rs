@@ -260,3 +260,42 @@ async fn a_stall_stops_the_commands_and_latches_until_restart() {
     server.kill().await;
     rig.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_e_stop_sent_as_json_by_a_generic_tool_stops_the_robot() {
+    let rig = Rig::start("agent-json-cmd", |_| {}).await;
+    let server = FakeServer::start(&rig, standing(9.0, 0.0), Duration::from_millis(150)).await;
+    follow_until_moving(&rig, 0.35).await;
+    // Garbage and a command for another robot first: both ignored.
+    rig.put_raw_command("{\"action\": \"e_stop\"").await;
+    rig.put_raw_command(&format!(
+        r#"{{"robot_id":"someone-else","operator":"ops","issued_ns":{},"action":"e_stop"}}"#,
+        sf_shared::unix_time_ns()
+    ))
+    .await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(
+        speed_m_per_s(&rig.truth()) > 0.1,
+        "a refused command must not stop the robot"
+    );
+    rig.put_raw_command(&format!(
+        r#"{{"robot_id":"{}","operator":"ops","issued_ns":{},"action":"e_stop"}}"#,
+        rig.keys.robot_id(),
+        sf_shared::unix_time_ns()
+    ))
+    .await;
+    rig.wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) == 0.0)
+        .await
+        .expect("the JSON e-stop stops the robot");
+    assert!(rig
+        .wait_status(Duration::from_secs(2), |s| s.controller
+            == ControllerState::EStopped)
+        .await
+        .is_some());
+    server.kill().await;
+    let summary = rig.stop().await;
+    let count = |name: &str| summary.counters.get(name).copied().unwrap_or(0);
+    assert_eq!(count("commands_json"), 2, "{summary:?}");
+    assert_eq!(count("commands_undecodable"), 1, "{summary:?}");
+    assert_eq!(count("commands_foreign"), 1, "{summary:?}");
+}

@@ -355,3 +355,57 @@ async fn zenoh_cli_liveliness_sub_sees_nodes_come_and_go() {
     drop(tap);
     session.close().await.expect("close");
 }
+
+/// An operator's command from the generic tool (`zenoh put` of the JSON
+/// documented in docs/taps.md) arrives on the command key as bytes the
+/// agent's decoder (`sf_shared::tap::decode_command`) turns into the command
+/// meant; the agent side is `robot-agent/tests/agent_safety.rs`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn zenoh_cli_put_sends_a_json_command_the_agent_decodes() {
+    let Some(cli) = zenoh_cli() else { return };
+    let port = sf_shared::session::free_loopback_port().expect("free port");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let session = sf_shared::session::open(&ZenohSettings::listening(&endpoint))
+        .await
+        .expect("open the agent-side session");
+    let keys = RobotKeys::new(ROBOT).expect("robot id");
+    let commands = session
+        .declare_subscriber(keys.cmd())
+        .await
+        .expect("subscribe to commands");
+    let issued_ns = sf_shared::unix_time_ns();
+    let json = format!(
+        r#"{{"robot_id":"{ROBOT}","operator":"alice","issued_ns":{issued_ns},"action":{{"enroll_target":{{"person_index":2}}}}}}"#
+    );
+    // zenoh-cli exits after one put; repeat until one lands (the first may
+    // go out before the two sessions have exchanged subscriptions).
+    let deadline = Instant::now() + DEADLINE;
+    let sample = loop {
+        let mut put = spawn_cli(&cli, &endpoint, &["put", "-k", &keys.cmd(), "-v", &json]);
+        let _ = put.0.wait();
+        if let Ok(Some(sample)) = commands.recv_timeout(Duration::from_secs(2)) {
+            break sample;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no command from zenoh-cli put within {DEADLINE:?}"
+        );
+    };
+    let (command, form) = sf_shared::tap::decode_command(
+        &sample.payload().to_bytes(),
+        &sample.encoding().to_string(),
+    )
+    .expect("the agent's decoder reads zenoh-cli's put");
+    assert_eq!(form, sf_shared::tap::CommandForm::Json);
+    assert_eq!(
+        command,
+        RobotCommand {
+            robot_id: ROBOT.into(),
+            operator: "alice".into(),
+            issued_ns,
+            action: CommandAction::EnrollTarget {
+                person_index: Some(2)
+            },
+        }
+    );
+}

@@ -5,6 +5,7 @@ use std::future::Future;
 use std::time::{Duration, Instant};
 
 use sf_shared::publish::{declare_alive, PublishError, StreamPublisher};
+use sf_shared::tap::{decode_command, CommandForm};
 use sf_shared::unix_time_ns;
 use sf_shared::wire::{
     self, Command, CommandAction, ControllerState, RobotStatus, TargetEstimate, Telemetry, Twist2D,
@@ -144,8 +145,15 @@ struct Loop<'a> {
 
 impl Loop<'_> {
     fn on_command_sample(&mut self, sample: &Sample) {
-        let command: Command = match wire::decode(&sample.payload().to_bytes()) {
-            Ok(c) => c,
+        // Our tools send the bincode envelope; generic ones (`zenoh put`) JSON.
+        let encoding = sample.encoding().to_string();
+        let command: Command = match decode_command(&sample.payload().to_bytes(), &encoding) {
+            Ok((command, form)) => {
+                if form == CommandForm::Json {
+                    self.counters.bump("commands_json");
+                }
+                command
+            }
             Err(err) => {
                 self.counters.bump("commands_undecodable");
                 tracing::warn!("ignoring a payload on {}: {err}", sample.key_expr());

@@ -148,6 +148,16 @@ impl Rig {
             .expect("put command");
     }
 
+    /// Puts `payload` on the command key as a generic tool does: no
+    /// encoding, just the bytes (`zenoh put -k follow/<r>/cmd -v '{...}'`).
+    pub async fn put_raw_command(&self, payload: &str) {
+        self.operator
+            .put(self.keys.cmd(), payload.to_string())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("put raw command");
+    }
+
     /// The simulator's ground truth now.
     pub fn truth(&self) -> SimSnapshot {
         self.sim.handle().snapshot()

@@ -21,8 +21,14 @@ use crate::scene::scenario::{PersonRole, Scenario};
 /// One line of the truth file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TruthLine {
-    /// Capture time of the left image, ns since the Unix epoch.
+    /// Capture time of the left image, ns since the Unix epoch, on the
+    /// run's clock (lock-step: the virtual clock), as the server echoes it.
     pub capture_ns: u64,
+    /// Wall-clock time the frame was taken, ns since the Unix epoch: the
+    /// start of the capture-to-estimate latency, which is wall time in both
+    /// clocks (absent in older files: then `capture_ns`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_ns: Option<u64>,
     /// The truth of that frame.
     pub frame: FrameRecord,
 }
@@ -216,7 +222,12 @@ pub fn assemble(
                     range_m,
                     bearing_rad: e.bearing_rad.unwrap_or(0.0),
                     ambiguous: e.ambiguous,
-                    latency_ms: Some(line.recv_ns.saturating_sub(e.capture_ns) as f64 / 1e6),
+                    latency_ms: Some(
+                        line.recv_ns
+                            .saturating_sub(truth[i].wall_ns.unwrap_or(e.capture_ns))
+                            as f64
+                            / 1e6,
+                    ),
                 });
             }
             Event::Status(s) => {
@@ -328,6 +339,41 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
     }
 
     #[test]
+    fn lock_step_latency_is_measured_on_the_wall_clock() {
+        let scenario = Scenario::from_toml(SCENARIO, "test").expect("scenario");
+        let base = synthetic_log();
+        // Virtual stamps 0.2 s apart; on the wall the clock paused ~0.8 s per
+        // frame, so the virtual stamps fall further behind the wall each frame.
+        let virtual0 = 1_700_000_000_000_000_000u64;
+        let wall0 = virtual0 + 5_000_000_000;
+        let truth: Vec<TruthLine> = base.frames[..5]
+            .iter()
+            .enumerate()
+            .map(|(i, f)| TruthLine {
+                capture_ns: virtual0 + i as u64 * 200_000_000,
+                wall_ns: Some(wall0 + i as u64 * 1_000_000_000),
+                frame: f.clone(),
+            })
+            .collect();
+        let events: Vec<EventLine> = truth
+            .iter()
+            .map(|t| EventLine {
+                recv_ns: t.wall_ns.expect("wall") + 450_000_000,
+                event: Event::Estimate(RecordedEstimate::from(&estimate(
+                    t.capture_ns,
+                    3.0,
+                    TrackState::Tracking,
+                ))),
+            })
+            .collect();
+        let log = assemble(&scenario, 2.0, &truth, &events, vec!["test".into()]);
+        assert_eq!(log.estimates.len(), 5);
+        for e in &log.estimates {
+            assert_eq!(e.latency_ms, Some(450.0), "{e:?}");
+        }
+    }
+
+    #[test]
     fn estimates_are_matched_to_frames_by_capture_time() {
         let scenario = Scenario::from_toml(SCENARIO, "test").expect("scenario");
         let base = synthetic_log();
@@ -338,6 +384,7 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
             .enumerate()
             .map(|(i, f)| TruthLine {
                 capture_ns: t0 + i as u64 * 500_000_000,
+                wall_ns: None,
                 frame: f.clone(),
             })
             .collect();
@@ -424,6 +471,7 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
         for (i, f) in frames[..3].iter().enumerate() {
             let line = TruthLine {
                 capture_ns: i as u64,
+                wall_ns: (i == 1).then_some(7),
                 frame: f.clone(),
             };
             text += &serde_json::to_string(&line).expect("json");

@@ -350,13 +350,15 @@ impl StereoSource for SimStereoSource {
                 what: self.describe(),
                 detail: err.to_string(),
             })?;
-        let left_capture_ns = self.virtual_capture_ns.take().unwrap_or_else(unix_time_ns);
+        let wall_ns = unix_time_ns();
+        let left_capture_ns = self.virtual_capture_ns.take().unwrap_or(wall_ns);
         let skew_ns = (self.world.scenario().camera.right_skew_s * 1e9) as i64;
         let right_capture_ns = left_capture_ns.saturating_add_signed(skew_ns);
         let record = frame_record(&self.world, frame, t_s, robot, &pair.truth);
         if let Some(file) = &mut self.truth_file {
             let line = TruthLine {
                 capture_ns: left_capture_ns,
+                wall_ns: Some(wall_ns),
                 frame: record.clone(),
             };
             let written = serde_json::to_string(&line)

@@ -11,7 +11,8 @@
 //!   engaged is shown as one of, checked in this order each tick:
 //!     SafetyStop(LinkDown)        serial link to the base is down      zero at once
 //!     SafetyStop(HardwareEStop)   the robot's e-stop button is pressed zero at once
-//!     SafetyStop(Stall|Bumper)    latched until the next StartFollowing zero at once
+//!     SafetyStop(Stall|Bumper)    on two SIPs in a row; latched until  zero at once
+//!                                 the next StartFollowing
 //!     SafetyStop(ServerLost)      perception server's token gone       zero at once
 //!     SafetyStop(NoFreshEstimate) no estimate for estimate_timeout_s   zero (after the ramp)
 //!     Searching                   the tracker reports the target lost  decelerate, optional turn
@@ -214,6 +215,14 @@ const TRACK_GAP_NS: u64 = 1_000_000_000;
 /// Positions needed before the velocity is trusted for prediction.
 const TRACK_MIN_SAMPLES: u32 = 3;
 
+/// Consecutive base statuses (SIPs) that must report a stall or a bump before
+/// it latches a stop. A SIP whose corrupted bytes cancel in ARCOS's 16-bit
+/// checksum can carry false bits (docs/simulation.md); two such SIPs in a row
+/// that both show contact are vanishingly rare, while a real contact lasts
+/// longer than one SIP period (100 ms), so the stop comes at most one period
+/// later.
+pub const CONTACT_CONFIRM_SAMPLES: u32 = 2;
+
 #[derive(Debug, Clone)]
 struct Received {
     estimate: TargetEstimate,
@@ -227,6 +236,8 @@ pub struct FollowController {
     engagement: Engagement,
     engaged_at_ns: u64,
     latched: Option<StopReason>,
+    /// Consecutive statuses showing a stall or bump (see [`CONTACT_CONFIRM_SAMPLES`]).
+    contact_samples: u32,
     link_up: bool,
     server_alive: bool,
     hardware_estop: bool,
@@ -255,6 +266,7 @@ impl FollowController {
             engagement: Engagement::Idle,
             engaged_at_ns: 0,
             latched: None,
+            contact_samples: 0,
             link_up: false,
             server_alive: false,
             hardware_estop: false,
@@ -486,18 +498,29 @@ impl FollowController {
         self.server_alive = alive;
     }
 
-    /// Takes a status from the base: odometry and safety flags.
+    /// Takes one new status from the base (once per SIP: contact is counted
+    /// in statuses): odometry and safety flags.
     pub fn on_feedback(&mut self, feedback: &BaseFeedback) {
         self.link_up = true;
         self.history.push(feedback.stamp_ns, feedback.pose);
         self.measured_velocity = feedback.velocity;
         self.hardware_estop = feedback.hardware_estop;
-        if self.engagement == Engagement::Engaged && self.latched.is_none() {
-            if feedback.stall_left || feedback.stall_right {
-                self.latched = Some(StopReason::Stall);
-            } else if feedback.bumpers != 0 {
-                self.latched = Some(StopReason::Bumper);
-            }
+        let contact = if feedback.stall_left || feedback.stall_right {
+            Some(StopReason::Stall)
+        } else if feedback.bumpers != 0 {
+            Some(StopReason::Bumper)
+        } else {
+            None
+        };
+        self.contact_samples = match contact {
+            Some(_) => self.contact_samples.saturating_add(1),
+            None => 0,
+        };
+        if self.engagement == Engagement::Engaged
+            && self.latched.is_none()
+            && self.contact_samples >= CONTACT_CONFIRM_SAMPLES
+        {
+            self.latched = contact;
         }
     }
 
@@ -505,6 +528,7 @@ impl FollowController {
     /// reconnection, so the history is dropped.
     pub fn on_link_lost(&mut self) {
         self.link_up = false;
+        self.contact_samples = 0;
         self.history.clear();
     }
 

@@ -342,11 +342,13 @@ fn stall_and_bumper_stop_and_latch_until_restart() {
         let mut c = engaged(FollowConfig::default());
         run_static(&mut c, T0, 20, 5.0, 0.0);
         let now = T0 + 21 * 50 * MS;
-        c.on_feedback(&BaseFeedback {
-            stall_left: stall,
-            bumpers,
-            ..feedback(now, Pose2D::default())
-        });
+        for i in 0..CONTACT_CONFIRM_SAMPLES {
+            c.on_feedback(&BaseFeedback {
+                stall_left: stall,
+                bumpers,
+                ..feedback(now + u64::from(i) * MS, Pose2D::default())
+            });
+        }
         c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
             .expect("valid");
         let out = c.step(now);
@@ -360,6 +362,46 @@ fn stall_and_bumper_stop_and_latch_until_restart() {
         c.on_command(&CommandAction::StartFollowing, now);
         let out = run_static(&mut c, now, 5, 5.0, 0.0);
         assert_eq!(out.state, ControllerState::Following);
+    }
+}
+
+#[test]
+fn one_status_with_contact_bits_does_not_stop_the_robot() {
+    // A lone SIP with stall or bumper bits, as a checksum-cancelling
+    // corruption produces, is not a contact; the next clean SIP resets the count.
+    for (stall, bumpers) in [(true, 0), (false, 0x0100)] {
+        let mut c = engaged(FollowConfig::default());
+        let mut now = T0;
+        for round in 0..3 {
+            run_static(&mut c, now, 4, 5.0, 0.0);
+            now += 5 * 50 * MS;
+            c.on_feedback(&BaseFeedback {
+                stall_left: stall,
+                bumpers,
+                ..feedback(now, Pose2D::default())
+            });
+            c.on_feedback(&feedback(now + MS, Pose2D::default()));
+            c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
+                .expect("valid");
+            let out = c.step(now);
+            assert_eq!(out.state, ControllerState::Following, "round {round}");
+            assert!(out.command.linear_m_per_s > 0.0);
+        }
+        // A link loss between two contact statuses also restarts the count.
+        c.on_feedback(&BaseFeedback {
+            stall_left: stall,
+            bumpers,
+            ..feedback(now + 2 * MS, Pose2D::default())
+        });
+        c.on_link_lost();
+        c.on_feedback(&BaseFeedback {
+            stall_left: stall,
+            bumpers,
+            ..feedback(now + 3 * MS, Pose2D::default())
+        });
+        c.on_estimate(estimate((now - T0) / MS + 3, now, 5.0, 0.0), now)
+            .expect("valid");
+        assert_eq!(c.step(now + 3 * MS).state, ControllerState::Following);
     }
 }
 

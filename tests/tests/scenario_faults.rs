@@ -5,14 +5,14 @@
 //! - Corrupt frames: four frames in a row leave the agent damaged (two with
 //!   their JPEG headers wiped, two cut in half); the server must count them
 //!   and keep going, and the run must still meet the follow bounds.
-//! - Serial noise: 1 % of the serial bytes, both ways, corrupted for 8 s of
-//!   scenario time (about 45 % of the 60-byte SIPs arrive damaged); the agent
-//!   must keep its connection to the robot (no link loss) and the run must
-//!   still meet the follow bounds. Not 5 %: at that rate some SIPs carry two
-//!   corrupted bytes whose changes cancel in ARCOS's 16-bit checksum, and one
-//!   such SIP with false bumper bits latched a safety stop in one of two
-//!   measured runs (docs/simulation.md); that is the protocol's weakness, not
-//!   the link's loss, and it would make this test fail by chance.
+//! - Serial noise: 5 % of the serial bytes, both ways, corrupted for 8 s of
+//!   scenario time (the driver-level test's rate, docs/pioneer.md; most
+//!   60-byte SIPs arrive damaged); the agent must keep its connection to the
+//!   robot (no link loss) and the run must still meet the follow bounds. At
+//!   this rate some SIPs carry two corrupted bytes whose changes cancel in
+//!   ARCOS's 16-bit checksum; before the controller asked for two contact
+//!   SIPs in a row, one such SIP with false bumper bits latched a safety stop
+//!   in one of two measured runs (docs/simulation.md).
 //!
 //! The server-kill fault is in `scenario_follow` (real time). Skips loudly
 //! without the model or the binaries.
@@ -66,7 +66,7 @@ fn corrupt_frames_mid_run_are_counted_and_the_server_keeps_going() {
 #[test]
 fn serial_noise_mid_run_does_not_cost_the_agent_its_connection() {
     let options = RunOptions {
-        serial_noise: Some("6..14@0.01".into()),
+        serial_noise: Some("6..14@0.05".into()),
         tag: "-noise",
         ..RunOptions::lock_step()
     };
@@ -99,6 +99,11 @@ fn serial_noise_mid_run_does_not_cost_the_agent_its_connection() {
         0,
         "the agent lost its serial link: {:?}",
         run.counters.get(agent)
+    );
+    eprintln!(
+        "serial noise: {bad_checksums} damaged packets at the robot, {} lone contact statuses ignored, {} safety stops",
+        run.counter(agent, "contacts_unconfirmed"),
+        run.counter(agent, "safety_stops")
     );
     assert_ends_behind_the_stopped_target("serial noise", &run.report);
 }

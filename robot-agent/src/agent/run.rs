@@ -511,6 +511,7 @@ fn telemetry_message(
     counters.insert("estimates_accepted".into(), c.estimates_accepted);
     counters.insert("estimates_rejected".into(), c.estimates_rejected);
     counters.insert("safety_stops".into(), c.safety_stops);
+    counters.insert("contacts_unconfirmed".into(), c.contacts_unconfirmed);
     counters.insert("control_steps".into(), c.steps);
     let mut gauges = BTreeMap::new();
     gauges.insert("command_linear_m_per_s".into(), out.command.linear_m_per_s);

@@ -188,6 +188,10 @@ pub struct ControllerStats {
     pub steps: u64,
     /// Safety stops entered (transitions into SafetyStop).
     pub safety_stops: u64,
+    /// Stall or bump reports that ended before [`CONTACT_CONFIRM_SAMPLES`]
+    /// statuses in a row, so they stopped nothing (corrupted SIPs, or a
+    /// touch shorter than a SIP period).
+    pub contacts_unconfirmed: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -514,7 +518,12 @@ impl FollowController {
         };
         self.contact_samples = match contact {
             Some(_) => self.contact_samples.saturating_add(1),
-            None => 0,
+            None => {
+                if (1..CONTACT_CONFIRM_SAMPLES).contains(&self.contact_samples) {
+                    self.stats.contacts_unconfirmed += 1;
+                }
+                0
+            }
         };
         if self.engagement == Engagement::Engaged
             && self.latched.is_none()

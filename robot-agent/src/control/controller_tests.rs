@@ -402,6 +402,7 @@ fn one_status_with_contact_bits_does_not_stop_the_robot() {
         c.on_estimate(estimate((now - T0) / MS + 3, now, 5.0, 0.0), now)
             .expect("valid");
         assert_eq!(c.step(now + 3 * MS).state, ControllerState::Following);
+        assert_eq!(c.stats().contacts_unconfirmed, 3);
     }
 }
 

@@ -251,8 +251,12 @@ async fn serve_two_robots(fast_path: bool) {
             }
             if sequence == 15 {
                 // A corrupt payload: the server must count it and carry on.
+                // Blocking, not the default drop: with both tests' servers
+                // saturating the CPU a full transmit queue would drop this one
+                // message and the test would wait for a count that never comes.
                 let _ = publisher_session
                     .put("follow/r-near/stereo", b"SFLW\x01\x00\x01garbage".to_vec())
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
                     .await;
             }
             tokio::time::sleep(Duration::from_millis(200)).await;

@@ -6,11 +6,11 @@
 //! and a summary section at the end (Foxglove needs it to seek).
 
 use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use base64::Engine as _;
-use e2e_tests::{real_image, workspace_binary};
+use e2e_tests::{real_image, workspace_binary, KillOnDrop};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
@@ -19,15 +19,6 @@ use sf_shared::wire::{
     CameraSettings, ControllerState, Pose2D, RangeMethod, RobotStatus, StageTimings, StereoFrame,
     StereoImages, TargetEstimate, TrackState, Twist2D,
 };
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {

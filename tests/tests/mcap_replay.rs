@@ -22,10 +22,10 @@
 //! workspace binaries (`cargo build --workspace --bins`).
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{workspace_binary, workspace_root};
+use e2e_tests::{missing_model_inputs, workspace_binary, workspace_root, KillOnDrop, BACKGROUND};
 use opencv::prelude::*;
 use perception_server::fusion::composite::{
     encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
@@ -40,33 +40,10 @@ use sf_shared::wire::{
     TargetEstimate, Twist2D,
 };
 
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-const BACKGROUND: &str = "/usr/share/doc/opencv-doc/examples/data/building.jpg";
 const ROBOT: &str = "r-mcap";
 const TARGET_Z_M: f64 = 3.0;
 /// Pairs the server answers in the recording.
 const PAIRS: u64 = 8;
-
-fn missing_inputs() -> Vec<PathBuf> {
-    let root = workspace_root();
-    [
-        root.join("models/openpose-mobilenet-thin.onnx"),
-        root.join("models/onnxruntime.path"),
-        root.join("test-data/bus.jpg"),
-        PathBuf::from(BACKGROUND),
-    ]
-    .into_iter()
-    .filter(|p| !p.is_file())
-    .collect()
-}
 
 fn read(path: &Path) -> opencv::core::Mat {
     let image = opencv::imgcodecs::imread(path, opencv::imgcodecs::IMREAD_COLOR).expect("imread");
@@ -182,7 +159,7 @@ fn ranges_on(file: &Path, topic: &str) -> Vec<(u64, Option<f64>)> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
-    let missing = missing_inputs();
+    let missing = missing_model_inputs();
     if !missing.is_empty() {
         eprintln!("SKIP mcap_replay: missing {missing:?} (run `bash deploy/setup.sh`)");
         return;

@@ -22,11 +22,11 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use e2e_tests::workspace_root;
+use e2e_tests::{workspace_root, KillOnDrop};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
@@ -42,15 +42,6 @@ const ROBOT: &str = "rest-r1";
 const DEADLINE: Duration = Duration::from_secs(60);
 /// base64 of the envelope magic `SFLW` followed by any byte.
 const MAGIC_BASE64_PREFIX: &str = "U0ZMV";
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// The router binary, or `None` (and a loud SKIP) when it is not built.
 fn rest_router() -> Option<PathBuf> {

@@ -22,12 +22,12 @@
 //! Needs `bash deploy/setup.sh` and the workspace binaries.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{workspace_binary, workspace_root};
+use e2e_tests::{missing_model_inputs, workspace_binary, workspace_root, KillOnDrop, BACKGROUND};
 use opencv::prelude::*;
 use perception_server::fusion::composite::{
     encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
@@ -40,35 +40,12 @@ use sf_shared::wire::{
 };
 use zenoh::sample::SampleKind;
 
-const BACKGROUND: &str = "/usr/share/doc/opencv-doc/examples/data/building.jpg";
 /// ws-a owns p3at-1 and p3at-3, ws-b owns p3at-2 (checked below).
 const SERVERS: [&str; 2] = ["ws-a", "ws-b"];
 const ROBOTS: [(&str, f64); 3] = [("p3at-1", 2.0), ("p3at-2", 3.0), ("p3at-3", 4.0)];
 /// Range bound on tracked estimates (the fusion tests' bounds are 3-6 %).
 const RANGE_BOUND: f64 = 0.06;
 const HANDOVER_BOUND: Duration = Duration::from_secs(10);
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn missing_inputs() -> Vec<PathBuf> {
-    let root = workspace_root();
-    [
-        root.join("models/openpose-mobilenet-thin.onnx"),
-        root.join("models/onnxruntime.path"),
-        root.join("test-data/bus.jpg"),
-        PathBuf::from(BACKGROUND),
-    ]
-    .into_iter()
-    .filter(|p| !p.is_file())
-    .collect()
-}
 
 fn read(path: &Path) -> opencv::core::Mat {
     let image = opencv::imgcodecs::imread(path, opencv::imgcodecs::IMREAD_COLOR).expect("imread");
@@ -187,7 +164,7 @@ fn tracked_since(seen: &Seen, robot: &str, since: Instant) -> Vec<f64> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_killed_ones() {
-    let missing = missing_inputs();
+    let missing = missing_model_inputs();
     if !missing.is_empty() {
         eprintln!("SKIP scale_out_server: missing {missing:?} (run `bash deploy/setup.sh`)");
         return;

@@ -15,13 +15,13 @@
 //! workspace binaries (`cargo build --workspace --bins`).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use e2e_tests::{workspace_binary, workspace_root};
+use e2e_tests::{missing_model_inputs, workspace_binary, workspace_root, KillOnDrop, BACKGROUND};
 use opencv::prelude::*;
 use perception_server::fusion::composite::{
     encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
@@ -33,30 +33,6 @@ use sf_shared::wire::{
     self, CameraSettings, RangeMethod, StereoFrame, StereoImages, TargetEstimate, Telemetry,
     TrackState,
 };
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-const BACKGROUND: &str = "/usr/share/doc/opencv-doc/examples/data/building.jpg";
-
-fn missing_inputs() -> Vec<PathBuf> {
-    let root = workspace_root();
-    [
-        root.join("models/openpose-mobilenet-thin.onnx"),
-        root.join("models/onnxruntime.path"),
-        root.join("test-data/bus.jpg"),
-        PathBuf::from(BACKGROUND),
-    ]
-    .into_iter()
-    .filter(|p| !p.is_file())
-    .collect()
-}
 
 /// One simulated robot: its scene and where its target truly is.
 struct Robot {
@@ -158,7 +134,7 @@ async fn the_fast_path_server_answers_with_the_same_range_bounds() {
 }
 
 async fn serve_two_robots(fast_path: bool) {
-    let missing = missing_inputs();
+    let missing = missing_model_inputs();
     if !missing.is_empty() {
         eprintln!("SKIP server_zenoh: missing {missing:?} (run `bash deploy/setup.sh`)");
         return;

@@ -19,11 +19,11 @@
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use e2e_tests::workspace_root;
+use e2e_tests::{workspace_root, KillOnDrop};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
@@ -37,15 +37,6 @@ use sf_shared::wire::{
 const ROBOT: &str = "cli-r1";
 /// How long the CLI may take to start and deliver (Python + zenoh start-up).
 const DEADLINE: Duration = Duration::from_secs(60);
-
-struct KillOnDrop(Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// The zenoh-cli console script, or `None` (and a loud SKIP) when it is not installed.
 fn zenoh_cli() -> Option<PathBuf> {

@@ -104,31 +104,26 @@ impl RunSummary {
 }
 
 impl RobotRun {
-    /// The earliest stamp of anything in the run, ns.
-    fn t0_ns(&self) -> u64 {
+    /// Every stamp in the run, ns.
+    fn stamps_ns(&self) -> impl Iterator<Item = u64> + '_ {
         self.frames_ns
             .iter()
             .copied()
             .chain(self.recorded.iter().map(|e| e.capture_ns))
             .chain(self.replayed.iter().map(|e| e.capture_ns))
             .chain(self.commanded.iter().map(|c| c.0))
-            .min()
-            .unwrap_or(0)
     }
 
-    fn t_s(&self, ns: u64) -> f64 {
-        ns.saturating_sub(self.t0_ns()) as f64 / 1e9
+    /// The earliest stamp of anything in the run, ns.
+    fn t0_ns(&self) -> u64 {
+        self.stamps_ns().min().unwrap_or(0)
     }
 
     fn t_end_s(&self) -> f64 {
-        self.frames_ns
-            .iter()
-            .copied()
-            .chain(self.recorded.iter().map(|e| e.capture_ns))
-            .chain(self.replayed.iter().map(|e| e.capture_ns))
-            .chain(self.commanded.iter().map(|c| c.0))
+        let t0_ns = self.t0_ns();
+        self.stamps_ns()
             .max()
-            .map_or(0.0, |ns| self.t_s(ns))
+            .map_or(0.0, |ns| seconds_since(t0_ns, ns))
     }
 
     /// The run's numbers.
@@ -166,10 +161,13 @@ impl RobotRun {
     /// spans where served estimates had no measurement shaded, commanded
     /// speed on the right axis when statuses were recorded.
     pub fn chart(&self, title: &str, goal_m: Option<f64>) -> sf_plot::RangeChart {
+        // Once, not per point: the run's start scans every stamp.
+        let t0_ns = self.t0_ns();
+        let t_s = |ns: u64| seconds_since(t0_ns, ns);
         let points = |estimates: &[RecordedEstimate]| -> Vec<(f64, f64)> {
             estimates
                 .iter()
-                .filter_map(|e| Some((self.t_s(e.capture_ns), e.measured_range_m()?)))
+                .filter_map(|e| Some((t_s(e.capture_ns), e.measured_range_m()?)))
                 .collect()
         };
         let mut series = Vec::new();
@@ -195,7 +193,7 @@ impl RobotRun {
         };
         let mut processed: Vec<(f64, bool)> = verdicts
             .iter()
-            .map(|e| (self.t_s(e.capture_ns), e.measured_range_m().is_some()))
+            .map(|e| (t_s(e.capture_ns), e.measured_range_m().is_some()))
             .collect();
         processed.sort_by(|a, b| a.0.total_cmp(&b.0));
         let t_end_s = self.t_end_s();
@@ -207,13 +205,18 @@ impl RobotRun {
             speed: (!self.commanded.is_empty()).then(|| {
                 self.commanded
                     .iter()
-                    .filter_map(|(ns, v)| Some((self.t_s(*ns), (*v)?)))
+                    .filter_map(|(ns, v)| Some((t_s(*ns), (*v)?)))
                     .collect()
             }),
             shaded: sf_plot::unmeasured_spans(&processed, t_end_s),
             shade_label: "target not measured".into(),
         }
     }
+}
+
+/// Seconds from `t0_ns` to `ns` (0 for stamps before it).
+fn seconds_since(t0_ns: u64, ns: u64) -> f64 {
+    ns.saturating_sub(t0_ns) as f64 / 1e9
 }
 
 #[cfg(test)]

@@ -29,6 +29,7 @@ fn frame(sequence: u64, jpegs: (Vec<u8>, Vec<u8>), skew_ns: u64) -> StereoFrame 
     let left_capture_ns = 1_700_000_000_000_000_000 + sequence * FRAME_NS;
     StereoFrame {
         robot_id: "r1".into(),
+        run_id: 1,
         sequence,
         left_capture_ns,
         right_capture_ns: left_capture_ns + skew_ns,

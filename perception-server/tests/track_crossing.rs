@@ -29,6 +29,7 @@ fn frame(sequence: u64, jpegs: (Vec<u8>, Vec<u8>)) -> StereoFrame {
         robot_id: "r1".into(),
         sequence,
         left_capture_ns,
+        run_id: 1,
         right_capture_ns: left_capture_ns + 5_000_000,
         camera: CameraSettings {
             width_px: 640,

@@ -207,6 +207,7 @@ mod tests {
     fn a_tap_line_has_the_view_and_the_rates() {
         let frame = sf_shared::wire::StereoFrame {
             robot_id: "r".into(),
+            run_id: 1,
             sequence: 3,
             left_capture_ns: 10,
             right_capture_ns: 30,
@@ -243,7 +244,7 @@ mod tests {
     fn garbage_with_our_encoding_reports_the_error() {
         let line = describe_payload(
             "follow/r/stereo",
-            "application/x-bincode;StereoFrame/v1",
+            "application/x-bincode;StereoFrame/v2",
             b"junk",
         );
         assert!(

@@ -85,6 +85,7 @@ async fn killing_the_perception_server_stops_the_robot_at_once() {
                     state: sf_shared::wire::TrackState::Tracking,
                     range_m: 8.0 - p.x_m,
                     bearing_rad: 0.0,
+                    run_id: 1,
                     sigma_range_m: 0.05,
                     sigma_bearing_rad: 0.01,
                     similarity: 0.9,

@@ -85,6 +85,7 @@ pub fn encode_for_transport(frame: StereoFrame, max_message_bytes: usize) -> Out
 pub fn split_pair(frame: StereoFrame) -> Result<(StereoFrame, StereoFrame), StereoFrame> {
     let StereoFrame {
         robot_id,
+        run_id,
         sequence,
         left_capture_ns,
         right_capture_ns,
@@ -93,6 +94,7 @@ pub fn split_pair(frame: StereoFrame) -> Result<(StereoFrame, StereoFrame), Ster
     } = frame;
     let half = |images| StereoFrame {
         robot_id: robot_id.clone(),
+        run_id,
         sequence,
         left_capture_ns,
         right_capture_ns,
@@ -153,9 +155,12 @@ pub struct PairerStats {
     pub dropped_mismatched: u64,
     /// Incomplete halves lost because their robot was forgotten.
     pub dropped_evicted: u64,
-    /// Times a robot's sequence went back while its capture time went
-    /// forward: its counter began again.
+    /// Times a robot's frames came with a new run id: its agent restarted,
+    /// so its order began again.
     pub robot_restarts: u64,
+    /// Frames of a run id that a newer run of the same robot replaced (an
+    /// old process's last frames after a quick restart).
+    pub dropped_retired_run: u64,
 }
 
 impl PairerStats {
@@ -172,6 +177,7 @@ impl PairerStats {
             + self.dropped_superseded
             + 2 * self.dropped_mismatched
             + self.dropped_evicted
+            + self.dropped_retired_run
     }
 }
 
@@ -187,8 +193,16 @@ struct Emitted {
     capture_ns: u64,
 }
 
+/// Run ids remembered per robot as replaced, so an old process's stragglers
+/// cannot take the order back from its successor.
+const RETIRED_RUNS_KEPT: usize = 4;
+
 #[derive(Debug, Default)]
 struct RobotWindow {
+    /// The run whose order is followed.
+    run_id: Option<u64>,
+    /// Runs replaced by a newer one, newest last (at most [`RETIRED_RUNS_KEPT`]).
+    retired_runs: std::collections::VecDeque<u64>,
     /// Incomplete halves by sequence.
     pending: BTreeMap<u64, (Side, StereoFrame)>,
     last_emitted: Option<Emitted>,
@@ -267,18 +281,34 @@ impl FramePairer {
         robot.last_active = self.inputs;
         let seq = frame.sequence;
 
+        // Sequence numbers are ordered within one run id only. A new run id
+        // is a restarted agent: forget the old order at once rather than drop
+        // the new run's frames as late until its counter catches up (and
+        // without asking the clocks, which may have stepped).
+        match robot.run_id {
+            Some(run) if run == frame.run_id => {}
+            Some(_) if robot.retired_runs.contains(&frame.run_id) => {
+                stats.dropped_retired_run += 1;
+                return None;
+            }
+            Some(run) => {
+                stats.robot_restarts += 1;
+                stats.dropped_stale += robot.pending.len() as u64;
+                robot.pending.clear();
+                robot.last_emitted = None;
+                robot.newest_seen = None;
+                if robot.retired_runs.len() >= RETIRED_RUNS_KEPT {
+                    robot.retired_runs.pop_front();
+                }
+                robot.retired_runs.push_back(run);
+                robot.run_id = Some(frame.run_id);
+            }
+            None => robot.run_id = Some(frame.run_id),
+        }
+
         if let Some(last) = robot.last_emitted {
             if seq <= last.sequence {
-                if frame.capture_ns() > last.capture_ns {
-                    // A lower sequence taken later: the robot's counter began
-                    // again. Forget its old state rather than drop its frames
-                    // as late until the counter catches up.
-                    stats.robot_restarts += 1;
-                    stats.dropped_stale += robot.pending.len() as u64;
-                    robot.pending.clear();
-                    robot.last_emitted = None;
-                    robot.newest_seen = None;
-                } else if seq == last.sequence {
+                if seq == last.sequence {
                     stats.dropped_duplicate += 1;
                     return None;
                 } else {
@@ -380,6 +410,7 @@ impl FramePairer {
 /// settings must agree too).
 fn join(left: StereoFrame, right: StereoFrame) -> Option<StereoFrame> {
     let same_capture = left.robot_id == right.robot_id
+        && left.run_id == right.run_id
         && left.sequence == right.sequence
         && left.left_capture_ns == right.left_capture_ns
         && left.right_capture_ns == right.right_capture_ns
@@ -388,6 +419,7 @@ fn join(left: StereoFrame, right: StereoFrame) -> Option<StereoFrame> {
         (StereoImages::Left(left_jpeg), StereoImages::Right(right_jpeg)) if same_capture => {
             Some(StereoFrame {
                 robot_id: left.robot_id,
+                run_id: left.run_id,
                 sequence: left.sequence,
                 left_capture_ns: left.left_capture_ns,
                 right_capture_ns: left.right_capture_ns,
@@ -430,6 +462,7 @@ mod tests {
         };
         StereoFrame {
             robot_id: robot.to_string(),
+            run_id: 1,
             sequence: seq,
             left_capture_ns: 1_000_000 + seq * 66_666_667,
             right_capture_ns: 1_000_500 + seq * 66_666_667,
@@ -624,18 +657,34 @@ mod tests {
     fn a_restarted_robot_is_followed_again_at_once() {
         let mut pairer = FramePairer::default();
         assert!(pairer.accept(pair("r1", 500, 8)).is_some());
-        // Counter back to 0, but captured later than frame 500.
-        let mut restarted = pair("r1", 0, 8);
-        restarted.left_capture_ns = pair("r1", 600, 8).left_capture_ns;
-        assert!(pairer.accept(restarted.clone()).is_some());
+        // A new run: counter back to 0, and its clock stepped back too (the
+        // capture time is earlier than frame 500's), so only the run id tells.
+        let restart = |seq| StereoFrame {
+            run_id: 2,
+            ..pair("r1", seq, 8)
+        };
+        assert!(pairer.accept(restart(0)).is_some());
         assert_eq!(pairer.stats().robot_restarts, 1);
         // A duplicate of the new frame 0 is not another restart.
-        assert_eq!(pairer.accept(restarted), None);
+        assert_eq!(pairer.accept(restart(0)), None);
         assert_eq!(pairer.stats().dropped_duplicate, 1);
-        let mut next = pair("r1", 1, 8);
-        next.left_capture_ns = pair("r1", 601, 8).left_capture_ns;
-        assert!(pairer.accept(next).is_some());
+        // The old process's last frame, high sequence and all, is refused:
+        // it neither blocks the new run nor takes the order back.
+        assert_eq!(pairer.accept(pair("r1", 501, 8)), None);
+        assert_eq!(pairer.stats().dropped_retired_run, 1);
+        assert!(pairer.accept(restart(1)).is_some());
         assert_eq!(pairer.stats().robot_restarts, 1);
+    }
+
+    #[test]
+    fn within_one_run_a_lower_sequence_is_late_whatever_its_capture_time() {
+        let mut pairer = FramePairer::default();
+        assert!(pairer.accept(pair("r1", 500, 8)).is_some());
+        let mut lower = pair("r1", 3, 8);
+        lower.left_capture_ns = pair("r1", 900, 8).left_capture_ns;
+        assert_eq!(pairer.accept(lower), None);
+        assert_eq!(pairer.stats().dropped_late, 1);
+        assert_eq!(pairer.stats().robot_restarts, 0);
     }
 
     /// One delivery event: which original frame, how, and how often.

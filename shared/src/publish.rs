@@ -4,7 +4,7 @@
 //! per stream and kept:
 //!
 //! ```text
-//! follow/<robot>/<stream>        application/x-bincode;<Kind>/v1   the real stream
+//! follow/<robot>/<stream>        application/x-bincode;<Kind>/v2   the real stream
 //! follow/<robot>/json/<stream>   application/json                  tap::JsonView of it
 //! ```
 //!

@@ -76,6 +76,7 @@ impl JsonView for StereoFrame {
         let mut object = header(MessageKind::StereoFrame);
         let fields = json!({
             "robot_id": self.robot_id,
+            "run_id": self.run_id,
             "sequence": self.sequence,
             "left_capture_ns": self.left_capture_ns,
             "right_capture_ns": self.right_capture_ns,
@@ -152,7 +153,7 @@ pub enum TapError {
         found: String,
     },
     /// Written for another schema revision.
-    #[error("command JSON has \"schema_version\": {found}, this build speaks {SCHEMA_VERSION}")]
+    #[error("command JSON has \"schema_version\": {found}, this build reads {COMMAND_JSON_SINCE_VERSION} to {SCHEMA_VERSION}")]
     WrongSchemaVersion {
         /// The `schema_version` value found, as JSON.
         found: String,
@@ -166,7 +167,11 @@ pub enum TapError {
 }
 
 /// The shape [`command_from_json`] accepts, for error messages and docs.
-pub const COMMAND_JSON_SHAPE: &str = r#"{"kind":"Command","schema_version":1,"robot_id":"<robot>","operator":"<who>","issued_ns":<ns since epoch>,"action":"start_following"|"stop_following"|"e_stop"|"clear_e_stop"|{"enroll_target":{"person_index":<n>|null}}} (kind and schema_version optional)"#;
+pub const COMMAND_JSON_SHAPE: &str = r#"{"kind":"Command","schema_version":2,"robot_id":"<robot>","operator":"<who>","issued_ns":<ns since epoch>,"action":"start_following"|"stop_following"|"e_stop"|"clear_e_stop"|{"enroll_target":{"person_index":<n>|null}}} (kind and schema_version optional)"#;
+
+/// Oldest schema version whose command JSON [`command_from_json`] still
+/// accepts: the command's fields have not changed since.
+pub const COMMAND_JSON_SINCE_VERSION: u64 = 1;
 
 /// The fields of a command's JSON view, strictly: nothing unknown, nothing missing.
 #[derive(Deserialize)]
@@ -223,7 +228,8 @@ fn json_type(value: &Value) -> &'static str {
 ///
 /// Strict: `robot_id`, `operator`, `issued_ns` (ns since the Unix epoch, an
 /// unsigned integer) and `action` must all be there and nothing else, except
-/// `kind` (must be `"Command"`) and `schema_version` (must be this build's),
+/// `kind` (must be `"Command"`) and `schema_version` (1 or this build's: a
+/// command's fields have not changed since v1),
 /// which may be left out. `action` is named as the view prints it:
 /// `"stop_following"`, `{"enroll_target":{"person_index":2}}`, ...
 pub fn command_from_json(bytes: &[u8]) -> Result<Command, TapError> {
@@ -243,7 +249,13 @@ pub fn command_from_json(bytes: &[u8]) -> Result<Command, TapError> {
         }
     }
     if let Some(version) = object.remove("schema_version") {
-        if version.as_u64() != Some(u64::from(SCHEMA_VERSION)) {
+        // A command's fields are the same in v1 and v2 (v2 added run ids to
+        // frames, estimates and statuses only), so an operator's v1 script
+        // keeps working.
+        if !version
+            .as_u64()
+            .is_some_and(|v| (COMMAND_JSON_SINCE_VERSION..=u64::from(SCHEMA_VERSION)).contains(&v))
+        {
             return Err(TapError::WrongSchemaVersion {
                 found: version.to_string(),
             });
@@ -304,6 +316,7 @@ mod tests {
     fn frame(images: StereoImages) -> StereoFrame {
         StereoFrame {
             robot_id: "r1".into(),
+            run_id: 3,
             sequence: 7,
             left_capture_ns: 1_000,
             right_capture_ns: 1_400,
@@ -350,6 +363,7 @@ mod tests {
     fn an_estimate_view_is_flat_and_nan_becomes_null() {
         let estimate = TargetEstimate {
             robot_id: "r1".into(),
+            run_id: 3,
             frame_sequence: 9,
             capture_ns: 5,
             state: TrackState::Tracking,
@@ -421,7 +435,7 @@ mod tests {
                 Ok((command.clone(), CommandForm::Json))
             );
             assert_eq!(
-                decode_command(&wire::encode(&command), "application/x-bincode;Command/v1"),
+                decode_command(&wire::encode(&command), "application/x-bincode;Command/v2"),
                 Ok((command, CommandForm::Binary))
             );
         }
@@ -533,6 +547,21 @@ mod tests {
             refusal(&view(r#""Command""#, r#""1""#)),
             TapError::WrongSchemaVersion { .. }
         ));
+        assert!(matches!(
+            refusal(&view(r#""Command""#, "0")),
+            TapError::WrongSchemaVersion { .. }
+        ));
+    }
+
+    #[test]
+    fn a_v1_command_json_is_still_read_since_its_fields_did_not_change() {
+        for version in ["1", "2"] {
+            let text = format!(
+                r#"{{"kind":"Command","schema_version":{version},"robot_id":"r","operator":"o","issued_ns":1,"action":"e_stop"}}"#
+            );
+            let command = command_from_json(text.as_bytes()).expect(&text);
+            assert_eq!(command.action, CommandAction::EStop);
+        }
     }
 
     #[test]
@@ -574,12 +603,12 @@ mod tests {
         let mut bytes = wire::encode(command);
         bytes.truncate(bytes.len() - 1);
         assert!(matches!(
-            decode_command(&bytes, "application/x-bincode;Command/v1"),
+            decode_command(&bytes, "application/x-bincode;Command/v2"),
             Err(TapError::Wire(WireError::Truncated { .. }))
         ));
         let status_bytes = wire::encode(&Telemetry::default());
         assert!(matches!(
-            decode_command(&status_bytes, "application/x-bincode;Telemetry/v1"),
+            decode_command(&status_bytes, "application/x-bincode;Telemetry/v2"),
             Err(TapError::Wire(WireError::WrongKind { .. }))
         ));
         // The magic alone decides: an envelope never falls back to JSON.

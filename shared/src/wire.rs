@@ -24,12 +24,32 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 pub const MAGIC: [u8; 4] = *b"SFLW";
 /// Version of the message schema this build speaks. Bump it on any change to
 /// a message's fields.
-pub const SCHEMA_VERSION: u16 = 1;
+pub const SCHEMA_VERSION: u16 = 2;
 /// Bytes before the bincode body.
 pub const HEADER_LEN: usize = 7;
 /// Largest body a decoder accepts; guards allocations against hostile length
 /// prefixes (two 640x480 JPEGs are well under 1 MiB).
 pub const MAX_BODY_BYTES: usize = 16 * 1024 * 1024;
+
+/// A fresh run id for this process: random, never 0 (0 marks "no run" in
+/// hand-written messages), so two starts of an agent are told apart even
+/// when their sequence counters overlap.
+pub fn new_run_id() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    // RandomState is seeded from the OS's randomness; mixing in the pid and
+    // the time separates processes even if the seed repeated.
+    let mut hasher = std::collections::hash_map::RandomState::new().build_hasher();
+    hasher.write_u32(std::process::id());
+    hasher.write_u64(crate::unix_time_ns());
+    hasher.finish().max(1)
+}
+
+/// This process's run id: [`new_run_id`] drawn once, the same for every
+/// message the process stamps.
+pub fn process_run_id() -> u64 {
+    static RUN_ID: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    *RUN_ID.get_or_init(new_run_id)
+}
 
 /// Which message an envelope carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -74,7 +94,7 @@ impl MessageKind {
     }
 
     /// The zenoh encoding this kind is published with, for example
-    /// `application/x-bincode;StereoFrame/v1`.
+    /// `application/x-bincode;StereoFrame/v2`.
     pub fn encoding(self) -> String {
         format!("{BINCODE_MIME};{}/v{SCHEMA_VERSION}", self.name())
     }
@@ -357,6 +377,10 @@ pub enum TrackState {
     /// Seen and identified in this frame.
     Tracking,
     /// Not seen in this frame; the estimate is predicted (short occlusion).
+    /// The capturing agent process's run id (random per start): sequence
+    /// numbers are ordered only within one run id, so a restarted agent's
+    /// counter starting again at 1 is not "older" than its predecessor's.
+    pub run_id: u64,
     Coasting,
     /// Not seen for longer than the loss timeout.
     Lost,
@@ -440,6 +464,8 @@ pub enum ControllerState {
     Idle,
     /// Following the target.
     Following,
+    /// Run id of the [`StereoFrame`] it answers (echoed).
+    pub run_id: u64,
     /// Target lost; waiting for it to be re-acquired (not driving forward).
     Searching,
     /// Stopped by a safety rule (stale estimates, lost server, stall, bumper, serial link).
@@ -484,6 +510,35 @@ pub struct RobotStatus {
     /// Battery voltage, volts.
     pub battery_v: f64,
     /// Left wheels stalled.
+/// Why the follow controller stopped the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// No target estimate received within the estimate timeout.
+    NoFreshEstimate,
+    /// Estimates arrive, but the last real measurement (not a coasting
+    /// prediction) is older than the measurement age bound.
+    MeasurementTooOld,
+    /// The perception server's liveliness token disappeared.
+    ServerLost,
+    /// The serial link to the base is down (or its driver thread died).
+    LinkLost,
+    /// Packets arrive from the base but no SIP (status) for more than two SIP periods.
+    SipSilence,
+    /// A wheel stalled (latched until the next StartFollowing).
+    Stall,
+    /// A bumper was pressed (latched until the next StartFollowing).
+    Bumper,
+    /// An operator e-stop (latched until a newer ClearEStop).
+    EstopOperator,
+    /// The robot's own e-stop button is pressed (or was, and motion was not
+    /// yet re-enabled by an operator's StartFollowing).
+    EstopHardware,
+    /// Time went backwards in an input (the wall clock stepped back, or an
+    /// estimate's capture time is earlier than one already used).
+    ClockBackwards,
+}
+
     pub stall_left: bool,
     /// Right wheels stalled.
     pub stall_right: bool,
@@ -509,6 +564,9 @@ impl WireMessage for RobotStatus {
 pub enum CommandAction {
     /// Begin following the enrolled target.
     StartFollowing,
+    /// The agent process's run id (the same as in its frames); statuses are
+    /// ordered by `stamp_ns` only within one run id.
+    pub run_id: u64,
     /// Stop following and hold still.
     StopFollowing,
     /// Take the target's template from the robot's current frame
@@ -533,6 +591,8 @@ pub struct Command {
     /// When it was issued, ns since the Unix epoch.
     pub issued_ns: u64,
     /// What to do.
+    /// Why the controller is in `SafetyStop` or `EStopped` (none otherwise).
+    pub stop_reason: Option<StopReason>,
     pub action: CommandAction,
 }
 
@@ -601,8 +661,9 @@ mod tests {
     fn encoding_string_names_kind_and_version() {
         assert_eq!(
             MessageKind::TargetEstimate.encoding(),
-            "application/x-bincode;TargetEstimate/v1"
+            "application/x-bincode;TargetEstimate/v2"
         );
+            run_id: 7,
     }
 
     #[test]
@@ -625,7 +686,7 @@ mod tests {
         bytes[4] = 9;
         let err = decode::<StereoFrame>(&bytes).unwrap_err();
         assert_eq!(err, WireError::UnsupportedVersion { found: 9 });
-        assert!(err.to_string().contains("v9") && err.to_string().contains("v1"));
+        assert!(err.to_string().contains("v9") && err.to_string().contains("v2"));
     }
 
     #[test]
@@ -696,10 +757,10 @@ mod tests {
     }
 
     prop_compose! {
-        fn arb_frame()(robot_id in "[a-z0-9-]{1,12}", sequence: u64, left_capture_ns: u64,
+        fn arb_frame()(robot_id in "[a-z0-9-]{1,12}", run_id: u64, sequence: u64, left_capture_ns: u64,
                        right_capture_ns: u64, width_px: u32, height_px: u32, frame_rate_hz: f32,
                        jpeg_quality: u8, exposure: Option<f32>, images in arb_images()) -> StereoFrame {
-            StereoFrame { robot_id, sequence, left_capture_ns, right_capture_ns,
+            StereoFrame { robot_id, run_id, sequence, left_capture_ns, right_capture_ns,
                 camera: CameraSettings { width_px, height_px, frame_rate_hz, jpeg_quality, exposure }, images }
         }
     }
@@ -715,12 +776,12 @@ mod tests {
     }
 
     prop_compose! {
-        fn arb_estimate()(robot_id in "[a-z0-9-]{1,12}", frame_sequence: u64, capture_ns: u64,
+        fn arb_estimate()(robot_id in "[a-z0-9-]{1,12}", run_id: u64, frame_sequence: u64, capture_ns: u64,
                           state in arb_state(), range_m: f64, bearing_rad: f64, sigma_range_m: f64,
                           sigma_bearing_rad: f64, similarity: f64, ambiguous: bool,
                           method in prop_oneof![Just(RangeMethod::Centre), Just(RangeMethod::Keypoints), Just(RangeMethod::Predicted)],
                           t in proptest::array::uniform8(any::<f32>())) -> TargetEstimate {
-            TargetEstimate { robot_id, frame_sequence, capture_ns, state, range_m, bearing_rad,
+            TargetEstimate { robot_id, run_id, frame_sequence, capture_ns, state, range_m, bearing_rad,
                 sigma_range_m, sigma_bearing_rad, similarity, ambiguous, range_method: method,
                 timings: StageTimings { jpeg_decode_ms: t[0], preprocess_ms: t[1], inference_ms: t[2],
                     pose_decode_ms: t[3], identify_ms: t[4], fusion_ms: t[5], tracking_ms: t[6], total_ms: t[7] } }
@@ -728,15 +789,17 @@ mod tests {
     }
 
     prop_compose! {
-        fn arb_status()(robot_id in "[a-z0-9-]{1,12}", stamp_ns: u64, p in proptest::array::uniform3(any::<f64>()),
+        fn arb_status()(robot_id in "[a-z0-9-]{1,12}", run_id: u64, stamp_ns: u64, p in proptest::array::uniform3(any::<f64>()),
                         v in proptest::array::uniform4(any::<f64>()), battery_v: f64, flags in proptest::array::uniform5(any::<bool>()),
                         bumpers: u16, controller in prop_oneof![Just(ControllerState::Idle), Just(ControllerState::Following),
-                            Just(ControllerState::Searching), Just(ControllerState::SafetyStop), Just(ControllerState::EStopped)]) -> RobotStatus {
-            RobotStatus { robot_id, stamp_ns, pose: Pose2D { x_m: p[0], y_m: p[1], theta_rad: p[2] },
+                            Just(ControllerState::Searching), Just(ControllerState::SafetyStop), Just(ControllerState::EStopped)],
+                        stop_reason in proptest::option::of(prop_oneof![Just(StopReason::NoFreshEstimate), Just(StopReason::ClockBackwards),
+                            Just(StopReason::SipSilence), Just(StopReason::EstopOperator)])) -> RobotStatus {
+            RobotStatus { robot_id, run_id, stamp_ns, pose: Pose2D { x_m: p[0], y_m: p[1], theta_rad: p[2] },
                 velocity: Twist2D { linear_m_per_s: v[0], angular_rad_per_s: v[1] },
                 commanded: Twist2D { linear_m_per_s: v[2], angular_rad_per_s: v[3] },
                 battery_v, stall_left: flags[0], stall_right: flags[1], bumpers, motors_enabled: flags[2],
-                hardware_estop: flags[3], link_up: flags[4], controller }
+                hardware_estop: flags[3], link_up: flags[4], controller, stop_reason }
         }
     }
 

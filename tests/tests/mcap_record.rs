@@ -68,6 +68,7 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
     let keys = RobotKeys::new("mcap-r1").expect("robot id");
     let frame = StereoFrame {
         robot_id: "mcap-r1".into(),
+        run_id: 1,
         sequence: 1,
         left_capture_ns: 1_700_000_000_123_000_000,
         right_capture_ns: 1_700_000_000_123_400_000,
@@ -94,6 +95,7 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
         .expect("target stream")
         .put(&TargetEstimate {
             robot_id: "mcap-r1".into(),
+            run_id: 1,
             frame_sequence: 1,
             capture_ns: frame.left_capture_ns,
             state: TrackState::Tracking,
@@ -113,6 +115,7 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
         .expect("status stream")
         .put(&RobotStatus {
             robot_id: "mcap-r1".into(),
+            run_id: 1,
             stamp_ns: 5,
             pose: Pose2D::default(),
             velocity: Twist2D::default(),
@@ -125,6 +128,7 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
             hardware_estop: false,
             link_up: true,
             controller: ControllerState::Idle,
+            stop_reason: None,
         })
         .await
         .expect("put status");

@@ -79,6 +79,7 @@ fn frame(jpegs: &(Vec<u8>, Vec<u8>), sequence: u64) -> StereoFrame {
     let left_capture_ns = sf_shared::unix_time_ns();
     StereoFrame {
         robot_id: ROBOT.into(),
+        run_id: 1,
         sequence,
         left_capture_ns,
         right_capture_ns: left_capture_ns + 8_000_000,
@@ -99,6 +100,7 @@ fn frame(jpegs: &(Vec<u8>, Vec<u8>), sequence: u64) -> StereoFrame {
 fn status(commanded_m_per_s: f64) -> RobotStatus {
     RobotStatus {
         robot_id: ROBOT.into(),
+        run_id: 1,
         stamp_ns: sf_shared::unix_time_ns(),
         pose: Pose2D::default(),
         velocity: Twist2D::default(),
@@ -114,6 +116,7 @@ fn status(commanded_m_per_s: f64) -> RobotStatus {
         hardware_estop: false,
         link_up: true,
         controller: ControllerState::Following,
+        stop_reason: None,
     }
 }
 

@@ -200,6 +200,7 @@ fn subscribe_sse(http: &str, path: &str) -> mpsc::Receiver<Event> {
 fn frame(sequence: u64) -> StereoFrame {
     StereoFrame {
         robot_id: ROBOT.into(),
+        run_id: 1,
         sequence,
         left_capture_ns: 1_700_000_000_000_000_000 + sequence,
         right_capture_ns: 1_700_000_000_000_400_000 + sequence,
@@ -220,6 +221,7 @@ fn frame(sequence: u64) -> StereoFrame {
 fn estimate(sequence: u64) -> TargetEstimate {
     TargetEstimate {
         robot_id: ROBOT.into(),
+        run_id: 1,
         frame_sequence: sequence,
         capture_ns: 1,
         state: TrackState::Tracking,
@@ -237,6 +239,7 @@ fn estimate(sequence: u64) -> TargetEstimate {
 fn status() -> RobotStatus {
     RobotStatus {
         robot_id: ROBOT.into(),
+        run_id: 1,
         stamp_ns: 1,
         pose: Pose2D::default(),
         velocity: Twist2D::default(),
@@ -249,6 +252,7 @@ fn status() -> RobotStatus {
         hardware_estop: false,
         link_up: true,
         controller: ControllerState::Following,
+        stop_reason: None,
     }
 }
 
@@ -396,7 +400,7 @@ async fn the_rest_plugins_event_stream_carries_every_mirror_as_json() {
         let sample = &seen[key].1;
         assert_eq!(
             sample["encoding"],
-            format!("application/x-bincode;{kind}/v1"),
+            format!("application/x-bincode;{kind}/v{}", sf_shared::wire::SCHEMA_VERSION),
             "{key}"
         );
         let payload = sample["value"]

@@ -32,6 +32,7 @@ type Answers = Arc<Mutex<BTreeMap<String, BTreeSet<String>>>>;
 fn frame(robot: &str, sequence: u64) -> StereoFrame {
     StereoFrame {
         robot_id: robot.into(),
+        run_id: 1,
         sequence,
         left_capture_ns: sequence,
         right_capture_ns: sequence,

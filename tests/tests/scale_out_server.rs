@@ -86,6 +86,7 @@ fn frame(robot: &str, sequence: u64, jpegs: &(Vec<u8>, Vec<u8>)) -> StereoFrame 
     let now = sf_shared::unix_time_ns();
     StereoFrame {
         robot_id: robot.into(),
+        run_id: 1,
         sequence,
         left_capture_ns: now,
         right_capture_ns: now,

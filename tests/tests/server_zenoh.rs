@@ -103,6 +103,7 @@ fn frame(robot: &Robot, sequence: u64) -> StereoFrame {
     let left_capture_ns = sf_shared::unix_time_ns();
     StereoFrame {
         robot_id: robot.id.to_string(),
+        run_id: 1,
         sequence,
         left_capture_ns,
         // Unsynchronised webcams: the right one fires 12 ms later.

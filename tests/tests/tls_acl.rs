@@ -192,6 +192,7 @@ fn frame(robot: &str, sequence: u64, jpeg_quality: u8) -> StereoFrame {
         },
     }
 }
+        run_id: 1,
 
 fn target(robot: &str, sequence: u64, similarity: f64) -> TargetEstimate {
     TargetEstimate {
@@ -212,6 +213,7 @@ fn target(robot: &str, sequence: u64, similarity: f64) -> TargetEstimate {
 }
 
 fn command(robot: &str, operator: &str, issued_ns: u64) -> RobotCommand {
+        run_id: 1,
     RobotCommand {
         robot_id: robot.into(),
         operator: operator.into(),

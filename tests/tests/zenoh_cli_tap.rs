@@ -90,6 +90,7 @@ fn spawn_cli(cli: &PathBuf, endpoint: &str, args: &[&str]) -> KillOnDrop {
 fn frame(sequence: u64) -> StereoFrame {
     StereoFrame {
         robot_id: ROBOT.into(),
+        run_id: 1,
         sequence,
         left_capture_ns: 1_700_000_000_000_000_000 + sequence,
         right_capture_ns: 1_700_000_000_000_400_000 + sequence,
@@ -110,6 +111,7 @@ fn frame(sequence: u64) -> StereoFrame {
 fn estimate(sequence: u64) -> TargetEstimate {
     TargetEstimate {
         robot_id: ROBOT.into(),
+        run_id: 1,
         frame_sequence: sequence,
         capture_ns: 1,
         state: TrackState::Tracking,
@@ -127,6 +129,7 @@ fn estimate(sequence: u64) -> TargetEstimate {
 fn status() -> RobotStatus {
     RobotStatus {
         robot_id: ROBOT.into(),
+        run_id: 1,
         stamp_ns: 1,
         pose: Pose2D::default(),
         velocity: Twist2D::default(),
@@ -139,6 +142,7 @@ fn status() -> RobotStatus {
         hardware_estop: false,
         link_up: true,
         controller: ControllerState::Following,
+        stop_reason: None,
     }
 }
 

@@ -260,6 +260,7 @@ fn frame_of(pair: &Pair, sequence: u64, rig: &PinholeRig) -> StereoFrame {
         left_capture_ns: now_ns,
         right_capture_ns: now_ns,
         camera: CameraSettings {
+        run_id: 1,
             width_px: rig.width_px,
             height_px: rig.height_px,
             frame_rate_hz: 15.0,

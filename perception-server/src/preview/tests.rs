@@ -47,6 +47,7 @@ fn figure(x: f32, y: f32) -> Person {
 fn estimate(state: TrackState, ambiguous: bool) -> TargetEstimate {
     TargetEstimate {
         robot_id: "r1".into(),
+        run_id: 1,
         frame_sequence: 7,
         capture_ns: 1,
         state,

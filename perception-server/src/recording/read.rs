@@ -128,6 +128,9 @@ struct ImageView {
 struct StatusView {
     robot_id: String,
     stamp_ns: u64,
+    /// Absent in recordings made before schema v2.
+    #[serde(default)]
+    run_id: u64,
     commanded: TwistView,
 }
 
@@ -197,6 +200,7 @@ impl Recording {
     }
 
     /// A recording from its bytes; refuses what does not start as MCAP.
+            run_id: view.run_id,
     pub fn from_bytes(bytes: Vec<u8>) -> Result<Self, RecordingError> {
         // The reader only notices a wrong start when it is iterated.
         if !bytes.starts_with(mcap::MAGIC) {
@@ -507,6 +511,7 @@ mod tests {
         let mut frames = Vec::new();
         let mut estimates = Vec::new();
         let mut statuses = Vec::new();
+            run_id: 1,
         let mut commands = Vec::new();
         for entry in recording.entries().expect("entries") {
             match entry.expect("entry").decoded {
@@ -534,6 +539,7 @@ mod tests {
         assert_eq!(estimates[1].1.measured_range_m(), None);
         assert!(!estimates[1].0);
         assert!(estimates[2].0, "the replay topic marks replayed estimates");
+            run_id: 1,
         assert_eq!(statuses[0].commanded_m_per_s, Some(0.4));
         assert_eq!(
             commands[0].action,
@@ -559,6 +565,7 @@ mod tests {
         }
     }
 
+                run_id: 1,
     #[test]
     fn a_truncated_or_corrupted_file_gives_its_messages_then_an_error_never_a_panic() {
         let whole = recording();
@@ -574,6 +581,7 @@ mod tests {
                 assert!(err.to_string().contains("MCAP"), "{err}");
                 cut_errors += 1;
             }
+                stop_reason: None,
             let _ = recording.templates();
         }
         assert!(cut_errors > 10, "cuts must be reported ({cut_errors})");

@@ -328,6 +328,7 @@ mod tests {
         let mut writer = McapWriter::new(Cursor::new(Vec::new())).expect("writer");
         let frame = StereoFrame {
             robot_id: "r1".into(),
+            run_id: 1,
             sequence: 1,
             left_capture_ns: 10,
             right_capture_ns: 11,
@@ -344,7 +345,7 @@ mod tests {
         let record = |w: &mut McapWriter<_>, key: &str, encoding: &str, payload: &[u8]| {
             w.record_sample(key, encoding, payload, 5).expect("record")
         };
-        let bincode = "application/x-bincode;StereoFrame/v1";
+        let bincode = "application/x-bincode;StereoFrame/v2";
         assert_eq!(
             record(&mut writer, "follow/r1/stereo", bincode, &bytes),
             SampleOutcome::Recorded

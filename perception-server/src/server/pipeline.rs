@@ -637,6 +637,7 @@ fn estimate_message(
 ) -> TargetEstimate {
     let estimate = TargetEstimate {
         robot_id: robot.robot_id.clone(),
+        run_id: frame.run_id,
         frame_sequence: frame.sequence,
         capture_ns: frame.capture_ns(),
         state: track.state,

@@ -451,7 +451,8 @@ pub async fn run_agent_with(
                 if wall >= next_status {
                     next_status = wall + status_period;
                     let stamp_ns = state.clock.now_ns();
-                    let status = state.base.robot_status(&state.robot_id, out.state, stamp_ns);
+                    let mut status = state.base.robot_status(&state.robot_id, out.state, stamp_ns);
+                    status.stop_reason = out.reason;
                     if let Err(err) = status_pub.put(&status).await {
                         state.counters.bump("status_put_errors");
                         tracing::debug!("{err}");

@@ -58,6 +58,7 @@ impl JpegEncoder {
         let right_jpeg = self.encode(&pair.right)?;
         Ok(StereoFrame {
             robot_id: robot_id.to_string(),
+            run_id: sf_shared::wire::process_run_id(),
             sequence,
             left_capture_ns: pair.left_capture_ns,
             right_capture_ns: pair.right_capture_ns,

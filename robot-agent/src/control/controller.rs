@@ -9,8 +9,8 @@
 //!    └────────────────────────┼───┼───────────────────────────────┘
 //!                             ▼   ▼
 //!   engaged is shown as one of, checked in this order each tick:
-//!     SafetyStop(LinkDown)        serial link to the base is down      zero at once
-//!     SafetyStop(HardwareEStop)   the robot's e-stop button is pressed zero at once
+//!     SafetyStop(LinkLost)        serial link to the base is down      zero at once
+//!     SafetyStop(EstopHardware)   the robot's e-stop button is pressed zero at once
 //!     SafetyStop(Stall|Bumper)    on two SIPs in a row; latched until  zero at once
 //!                                 the next StartFollowing
 //!     SafetyStop(ServerLost)      perception server's token gone       zero at once
@@ -71,25 +71,9 @@ pub struct BaseFeedback {
     pub battery_v: f64,
 }
 
-/// Why the controller is not following.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StopReason {
-    /// No fresh target estimate within `estimate_timeout_s`.
-    NoFreshEstimate,
-    /// The perception server's liveliness token disappeared.
-    ServerLost,
-    /// The serial link to the base is down.
-    LinkDown,
-    /// A wheel stalled (latched until the next StartFollowing).
-    Stall,
-    /// A bumper was pressed (latched until the next StartFollowing).
-    Bumper,
-    /// The robot's own e-stop button is pressed.
-    HardwareEStop,
-    /// An operator e-stop (latched until cleared).
-    OperatorEStop,
-}
+/// Why the controller is not following: the wire's enum, so the status
+/// carries exactly what the controller distinguishes.
+pub use sf_shared::wire::StopReason;
 
 /// Why an estimate was not used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -584,16 +568,16 @@ impl FollowController {
 
         match self.engagement {
             Engagement::EStopped => {
-                return self.stop_now(ControllerState::EStopped, Some(StopReason::OperatorEStop))
+                return self.stop_now(ControllerState::EStopped, Some(StopReason::EstopOperator))
             }
             Engagement::Idle => return self.stop_now(ControllerState::Idle, None),
             Engagement::Engaged => {}
         }
         if !self.link_up {
-            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::LinkDown));
+            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::LinkLost));
         }
         if self.hardware_estop {
-            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::HardwareEStop));
+            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::EstopHardware));
         }
         if let Some(reason) = self.latched {
             return self.stop_now(ControllerState::SafetyStop, Some(reason));

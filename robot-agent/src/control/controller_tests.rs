@@ -11,6 +11,7 @@ const T0: u64 = 1_700_000_000_000_000_000;
 fn estimate(sequence: u64, capture_ns: u64, range_m: f64, bearing_rad: f64) -> TargetEstimate {
     TargetEstimate {
         robot_id: "r1".into(),
+        run_id: 1,
         frame_sequence: sequence,
         capture_ns,
         state: TrackState::Tracking,
@@ -417,7 +418,7 @@ fn hardware_estop_and_link_loss_stop_the_robot() {
     });
     c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
         .expect("valid");
-    assert_eq!(c.step(now).reason, Some(StopReason::HardwareEStop));
+    assert_eq!(c.step(now).reason, Some(StopReason::EstopHardware));
 
     let mut c = engaged(FollowConfig::default());
     run_static(&mut c, T0, 20, 5.0, 0.0);
@@ -426,7 +427,7 @@ fn hardware_estop_and_link_loss_stop_the_robot() {
     c.on_estimate(estimate((now - T0) / MS, now, 5.0, 0.0), now)
         .expect("valid");
     let out = c.step(now);
-    assert_eq!(out.reason, Some(StopReason::LinkDown));
+    assert_eq!(out.reason, Some(StopReason::LinkLost));
     assert_eq!(out.command, Twist2D::default());
 }
 

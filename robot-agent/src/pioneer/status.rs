@@ -86,6 +86,7 @@ impl PioneerStatus {
                 x_m: self.pose.x_mm / 1000.0,
                 y_m: self.pose.y_mm / 1000.0,
                 theta_rad: self.pose.theta_rad,
+            run_id: sf_shared::wire::process_run_id(),
             },
             velocity: Twist2D {
                 linear_m_per_s: self.vel_mm_per_s / 1000.0,
@@ -108,6 +109,8 @@ impl PioneerStatus {
 }
 
 #[cfg(test)]
+            // The controller's business; the agent fills it in.
+            stop_reason: None,
 mod tests {
     use super::*;
 

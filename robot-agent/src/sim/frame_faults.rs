@@ -142,6 +142,7 @@ mod tests {
         };
         wire::encode(&StereoFrame {
             robot_id: "r".into(),
+            run_id: 1,
             sequence: 7,
             left_capture_ns: 1,
             right_capture_ns: 2,

@@ -327,6 +327,7 @@ impl FakeServer {
     }
 }
 
+                        run_id: 1,
 impl Drop for FakeServer {
     fn drop(&mut self) {
         if let Some(task) = self.task.take() {

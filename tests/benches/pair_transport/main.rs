@@ -179,6 +179,7 @@ fn frame(sequence: u64, jpegs: &JpegPair, quality: u8) -> StereoFrame {
     let now = sf_shared::unix_time_ns();
     StereoFrame {
         robot_id: ROBOT.to_string(),
+        run_id: 1,
         sequence,
         left_capture_ns: now,
         right_capture_ns: now,

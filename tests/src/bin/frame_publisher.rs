@@ -43,6 +43,7 @@ async fn main() -> anyhow::Result<()> {
         std::fs::read(&args.right).with_context(|| format!("reading {}", args.right.display()))?;
     let frame = StereoFrame {
         robot_id: args.robot.clone(),
+        run_id: 1,
         sequence: 1,
         left_capture_ns: sf_shared::unix_time_ns(),
         right_capture_ns: sf_shared::unix_time_ns(),

@@ -13,7 +13,9 @@ pub mod config;
 #[cfg(feature = "zenoh")]
 pub mod fleet;
 pub mod geometry;
+pub mod image_header;
 pub mod keys;
+pub mod log_limit;
 pub mod pairing;
 #[cfg(feature = "zenoh")]
 pub mod publish;

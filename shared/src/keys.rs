@@ -7,6 +7,7 @@
 //! follow/<robot>/cmd                 Command            operators -> robot-agent, perception-server
 //! follow/<robot>/telemetry/<node>    Telemetry          every node, ~1 Hz
 //! follow/<robot>/alive/<node>        liveliness token   every node
+//! follow/<robot>/people             PeopleFrame (JSON) perception-server -> consoles
 //! follow/<robot>/json/<stream...>    JSON view          beside every binary stream (see `tap`)
 //! follow/_servers/alive/<server>     liveliness token   every perception server (scale-out)
 //! ```
@@ -109,6 +110,11 @@ impl RobotKeys {
     pub fn preview(&self) -> String {
         self.key("preview")
     }
+    /// `follow/<robot>/people`: the people of each processed frame
+    /// (`application/json`, [`crate::people::PeopleFrame`]).
+    pub fn people(&self) -> String {
+        self.key("people")
+    }
     /// `follow/<robot>/json/**`: every JSON mirror of this robot.
     pub fn json_all(&self) -> String {
         self.key(format_args!("{JSON_CHUNK}/**"))
@@ -200,6 +206,7 @@ mod tests {
         assert_eq!(keys.target(), "follow/p3at-1/target");
         assert_eq!(keys.status(), "follow/p3at-1/status");
         assert_eq!(keys.cmd(), "follow/p3at-1/cmd");
+        assert_eq!(keys.people(), "follow/p3at-1/people");
         assert_eq!(
             keys.telemetry("robot-agent").unwrap(),
             "follow/p3at-1/telemetry/robot-agent"

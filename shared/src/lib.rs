@@ -17,6 +17,7 @@ pub mod image_header;
 pub mod keys;
 pub mod log_limit;
 pub mod pairing;
+pub mod people;
 #[cfg(feature = "zenoh")]
 pub mod publish;
 #[cfg(feature = "zenoh")]

@@ -66,10 +66,10 @@ pub struct Located {
 }
 
 fn read(path: &Path) -> anyhow::Result<Mat> {
-    let image = opencv::imgcodecs::imread(path, opencv::imgcodecs::IMREAD_COLOR)
-        .with_context(|| format!("reading {}", path.display()))?;
-    anyhow::ensure!(!image.empty(), "{} is not an image", path.display());
-    Ok(image)
+    Ok(crate::detect::read_image_bounded(
+        path,
+        opencv::imgcodecs::IMREAD_COLOR,
+    )?)
 }
 
 /// Runs the command.

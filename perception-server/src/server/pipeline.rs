@@ -360,6 +360,10 @@ impl Perception {
             });
         };
         let start = Instant::now();
+        // The headers' claims first: nothing is allocated for a size other
+        // than the rig's (docs/transport.md).
+        super::jpeg_guard::check_view(left_jpeg, View::Left, frame.sequence, &self.rig)?;
+        super::jpeg_guard::check_view(right_jpeg, View::Right, frame.sequence, &self.rig)?;
         let left = decode_jpeg(left_jpeg, View::Left, frame.sequence)?;
         let right = decode_jpeg(right_jpeg, View::Right, frame.sequence)?;
         for (view, image) in [(View::Left, &left), (View::Right, &right)] {

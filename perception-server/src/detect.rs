@@ -13,6 +13,8 @@ use opencv::core::{Mat, Point, Scalar, Vector};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc, videoio};
 use serde::Serialize;
+use sf_shared::image_header::check_pixel_bound;
+pub use sf_shared::image_header::MAX_IMAGE_PIXELS;
 
 use crate::pose::decode::DecodePreset;
 use crate::pose::layout::BodyLayout;
@@ -58,6 +60,15 @@ pub enum DetectError {
     /// OpenCV could not decode the image.
     #[error("{0}: cannot decode as an image (for a video frame pass VIDEO:FRAME_INDEX)")]
     Undecodable(PathBuf),
+    /// The header claims more pixels than [`MAX_IMAGE_PIXELS`], or gives no
+    /// size to trust: refused before anything is decoded.
+    #[error("{path}: refused before decoding: {cause}")]
+    Refused {
+        /// The file.
+        path: PathBuf,
+        /// What the header says.
+        cause: String,
+    },
     /// OpenCV could not open the video.
     #[error("{0}: cannot open as a video")]
     VideoUnreadable(PathBuf),
@@ -130,20 +141,56 @@ impl FrameSource {
     }
 }
 
+/// Largest image file the command-line tools read (a 50 Mpx image is far
+/// smaller even as PNG; the file is read whole before its header is checked).
+pub const MAX_IMAGE_FILE_BYTES: u64 = 256 * 1024 * 1024;
+
+/// Reads an image file the way every command-line tool does (`detect`,
+/// `locate`, `identify`, `enroll`, `calibrate`): only JPEG and PNG, and
+/// only when the header claims at most [`MAX_IMAGE_PIXELS`], checked before
+/// OpenCV allocates anything. `flags` are OpenCV's `IMREAD_*`.
+pub fn read_image_bounded(path: &Path, flags: i32) -> Result<Mat, DetectError> {
+    let bytes = read_checked(path)?;
+    let image = imgcodecs::imdecode(&Vector::<u8>::from_slice(&bytes), flags)
+        .map_err(|_| DetectError::Undecodable(path.to_path_buf()))?;
+    if image.empty() {
+        return Err(DetectError::Undecodable(path.to_path_buf()));
+    }
+    Ok(image)
+}
+
+/// The checks of [`read_image_bounded`] without the decode (for code that
+/// hands the path to OpenCV itself).
+pub fn check_image_file(path: &Path) -> Result<(), DetectError> {
+    read_checked(path).map(drop)
+}
+
+/// The file's bytes, once its size and its header's claim are within bounds.
+fn read_checked(path: &Path) -> Result<Vec<u8>, DetectError> {
+    let refused = |cause: String| DetectError::Refused {
+        path: path.to_path_buf(),
+        cause,
+    };
+    let metadata =
+        std::fs::metadata(path).map_err(|_| DetectError::NotFound(path.to_path_buf()))?;
+    if !metadata.is_file() {
+        return Err(DetectError::NotFound(path.to_path_buf()));
+    }
+    if metadata.len() > MAX_IMAGE_FILE_BYTES {
+        return Err(refused(format!(
+            "{} bytes, more than the bound of {MAX_IMAGE_FILE_BYTES}",
+            metadata.len()
+        )));
+    }
+    let bytes = std::fs::read(path).map_err(|e| refused(e.to_string()))?;
+    check_pixel_bound(&bytes, MAX_IMAGE_PIXELS).map_err(|e| refused(e.to_string()))?;
+    Ok(bytes)
+}
+
 /// Decodes the image or video frame as 8-bit BGR.
 pub fn load_frame(source: &FrameSource) -> Result<Mat, DetectError> {
     match source {
-        FrameSource::Image(path) => {
-            if !path.is_file() {
-                return Err(DetectError::NotFound(path.clone()));
-            }
-            let image = imgcodecs::imread(path, imgcodecs::IMREAD_COLOR)
-                .map_err(|_| DetectError::Undecodable(path.clone()))?;
-            if image.empty() {
-                return Err(DetectError::Undecodable(path.clone()));
-            }
-            Ok(image)
-        }
+        FrameSource::Image(path) => read_image_bounded(path, imgcodecs::IMREAD_COLOR),
         FrameSource::VideoFrame { path, index } => {
             if !path.is_file() {
                 return Err(DetectError::NotFound(path.clone()));
@@ -152,6 +199,18 @@ pub fn load_frame(source: &FrameSource) -> Result<Mat, DetectError> {
                 .map_err(|_| DetectError::VideoUnreadable(path.clone()))?;
             if !capture.is_opened().map_err(cv_err("opening the video"))? {
                 return Err(DetectError::VideoUnreadable(path.clone()));
+            }
+            // The container's claim, before the first frame is decoded.
+            let width = capture.get(videoio::CAP_PROP_FRAME_WIDTH).unwrap_or(0.0);
+            let height = capture.get(videoio::CAP_PROP_FRAME_HEIGHT).unwrap_or(0.0);
+            let pixels = width * height;
+            if !pixels.is_finite() || pixels > MAX_IMAGE_PIXELS as f64 {
+                return Err(DetectError::Refused {
+                    path: path.clone(),
+                    cause: format!(
+                        "video frames of {width}x{height}, more than {MAX_IMAGE_PIXELS} pixels"
+                    ),
+                });
             }
             // Read frame by frame: seeking is inexact in many containers.
             let mut frame = Mat::default();

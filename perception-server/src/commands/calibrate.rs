@@ -108,6 +108,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         right.len()
     );
     let pairs: Vec<(PathBuf, PathBuf)> = left.into_iter().zip(right).collect();
+    // Every image passes the tools' pixel bound before the calibration
+    // decodes it (calib reads the files itself).
+    for path in pairs.iter().flat_map(|(l, r)| [l, r]) {
+        crate::detect::check_image_file(path)?;
+    }
     let board = Board {
         columns: args.board.0,
         rows: args.board.1,

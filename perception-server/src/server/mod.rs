@@ -8,7 +8,9 @@
 //! inbox, the worker thread, publishing, telemetry, liveliness and live
 //! enrolment.
 
+pub mod admission;
 pub mod config;
+pub mod jpeg_guard;
 pub mod ownership;
 pub mod pipeline;
 pub mod service;

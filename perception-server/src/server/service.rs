@@ -12,6 +12,7 @@
 //!  follow/<r>/telemetry/<node> ◄── counters, gauges (per-stage ms, skew)
 //!  follow/<r>/alive/<node>      liveliness token per robot served
 //!  follow/<r>/preview           annotated left image, image/jpeg, `preview_hz`
+//!  follow/<r>/people            the left view's people per processed frame (JSON, people.rs)
 //!
 //!  follow/_servers/alive/<id>   this server's token (scale-out)
 //!  follow/_servers/alive/*  ──FleetWatch task──► Ownership (which robots are ours)
@@ -36,6 +37,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use opencv::core::Mat;
+use opencv::prelude::*;
 use sf_shared::fleet::FleetWatch;
 use sf_shared::keys::{self, RobotKeys};
 use sf_shared::pairing::{FramePairer, PairerConfig};
@@ -43,6 +46,8 @@ use sf_shared::publish::{declare_server_alive, PreviewPublisher, StreamPublisher
 use sf_shared::wire::{self, Command, CommandAction, StereoFrame, TargetEstimate, Telemetry};
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
@@ -292,6 +297,13 @@ struct ServedRobot {
     target: StreamPublisher<TargetEstimate>,
     telemetry: StreamPublisher<Telemetry>,
     preview: Option<PreviewPublisher>,
+    /// `follow/<r>/people` (JSON, docs/operator.md).
+    people: Publisher<'static>,
+    /// The left image of the last people frame published: enrolment takes
+    /// the person by the index a console showed for that frame.
+    people_image: Option<(u64, Mat)>,
+    /// When people were last detected for a robot without a template.
+    people_detected_at: Option<Instant>,
     _alive: LivelinessToken,
     _serving: Option<LivelinessToken>,
     processed_since_tick: u64,
@@ -368,6 +380,14 @@ impl Worker {
             } else {
                 None
             };
+            let people = self
+                .session
+                .declare_publisher(keys.people())
+                .encoding(Encoding::APPLICATION_JSON)
+                .priority(Priority::DataLow)
+                .congestion_control(CongestionControl::Drop)
+                .wait()
+                .map_err(|e| declare_error(keys.people(), e))?;
             let state = RobotState::new(
                 robot_id,
                 self.config.template_path(robot_id),
@@ -385,6 +405,9 @@ impl Worker {
                     target,
                     telemetry,
                     preview,
+                    people,
+                    people_image: None,
+                    people_detected_at: None,
                     _alive: alive,
                     _serving: serving,
                     processed_since_tick: 0,
@@ -501,6 +524,7 @@ impl Worker {
                     tracing::warn!(robot = robot_id, "publishing the estimate: {err}");
                     served.state.count("estimates_unpublished");
                 }
+                publish_people(&mut self.perception, served);
                 // Drawn only when one is due: off the preview interval it
                 // costs one clock read.
                 if let Some(publisher) = served.preview.as_mut() {
@@ -558,9 +582,22 @@ impl Worker {
         let reply = match self.serve_robot(&request.robot) {
             Err(err) => refused(&request.robot, &err.to_string()),
             Ok(()) => match self.robots.get_mut(&request.robot) {
-                Some(served) => self
-                    .perception
-                    .enrol(&mut served.state, request.person_index),
+                Some(served) => {
+                    // Enrol from the frame whose people were last published,
+                    // so the index means the person the console numbered.
+                    let latest = served
+                        .people_image
+                        .take()
+                        .map(|shown| served.state.last_left.replace(shown));
+                    let reply = self
+                        .perception
+                        .enrol(&mut served.state, request.person_index);
+                    if let Some(latest) = latest {
+                        served.people_image =
+                            std::mem::replace(&mut served.state.last_left, latest);
+                    }
+                    reply
+                }
                 None => refused(&request.robot, "robot not served"),
             },
         };
@@ -645,6 +682,80 @@ impl Worker {
             if let Err(err) = served.telemetry.put_blocking(&telemetry) {
                 tracing::debug!(robot = robot_id, "publishing telemetry: {err}");
             }
+        }
+    }
+}
+
+/// Without a template the server runs no network on its frames; people are
+/// then detected on the left view at most this often, for the console.
+const NO_TEMPLATE_PEOPLE_PERIOD: Duration = Duration::from_millis(500);
+
+/// Publishes the people of the robot's last processed frame
+/// (`follow/<r>/people`): its left view's detections with their similarity
+/// to the template, or, without a template, a left-view detection of its own
+/// (rate-limited) so an operator can pick whom to enrol.
+fn publish_people(perception: &mut Perception, served: &mut ServedRobot) {
+    let state = &served.state;
+    let Some((sequence, image)) = state.last_left.as_ref() else {
+        return;
+    };
+    let detected;
+    let people: &[crate::pose::Person] = match state.template.as_ref() {
+        Some(_) => &state.last_people,
+        None => {
+            let now = Instant::now();
+            if served
+                .people_detected_at
+                .is_some_and(|at| now.duration_since(at) < NO_TEMPLATE_PEOPLE_PERIOD)
+            {
+                return;
+            }
+            served.people_detected_at = Some(now);
+            match perception.pose_mut().detect(image) {
+                Ok(detection) => {
+                    detected = detection.people;
+                    &detected
+                }
+                Err(err) => {
+                    tracing::debug!(robot = state.robot_id, "people detection: {err}");
+                    served.state.count("people_detect_failed");
+                    return;
+                }
+            }
+        }
+    };
+    let similarities: Vec<Option<f64>> = match state.template.as_ref() {
+        Some(template) if !people.is_empty() => {
+            super::pipeline::identify_view(template, image, people.to_vec())
+                .decision
+                .similarities
+        }
+        _ => vec![None; people.len()],
+    };
+    let capture_ns = state.last_estimate.as_ref().map_or(0, |e| e.capture_ns);
+    let frame = super::people::people_frame(&super::people::PeopleScene {
+        robot_id: &state.robot_id,
+        frame_sequence: *sequence,
+        capture_ns,
+        image_size_px: [
+            u32::try_from(image.cols()).unwrap_or(0),
+            u32::try_from(image.rows()).unwrap_or(0),
+        ],
+        people,
+        similarities: &similarities,
+        target: state.last_target,
+        limbs: &perception.layout().pairs,
+        template: state.template.as_ref(),
+    });
+    let held = image.try_clone().ok().map(|copy| (*sequence, copy));
+    match served.people.put(sf_shared::people::encode(&frame)).wait() {
+        Ok(()) => {
+            served.people_image = held;
+            served.state.count("people_published");
+        }
+        Err(err) => {
+            tracing::debug!(robot = served.state.robot_id, "people: {err}");
+            served.state.count("people_unpublished");
         }
     }
 }

@@ -12,6 +12,7 @@ pub mod admission;
 pub mod config;
 pub mod jpeg_guard;
 pub mod ownership;
+pub mod people;
 pub mod pipeline;
 pub mod service;
 

@@ -42,11 +42,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;
-    runtime.block_on(async move {
+    let result = runtime.block_on(async move {
         service::serve(config, shutdown_signal())
             .await
             .context("perception server")
-    })
+    });
+    // A stuck worker thread is never joined; nothing else may hold the exit.
+    runtime.shutdown_timeout(std::time::Duration::from_secs(2));
+    result
 }
 
 /// Completes on SIGINT or SIGTERM (every long-running command stops on it).

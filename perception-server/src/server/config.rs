@@ -37,9 +37,18 @@ pub struct ServerSection {
     /// Robots served from the start (liveliness declared, templates loaded);
     /// any other robot is served from its first frame.
     pub robots: Vec<String>,
-    /// Most robots served at once; frames of further robots are dropped and
-    /// counted.
+    /// Most robots served at once (the configured ones included); frames
+    /// of further robots are dropped and counted
+    /// (`payloads_over_robot_limit`) until an idle robot is evicted.
     pub max_robots: usize,
+    /// A robot not configured in `robots` that sent nothing for this long,
+    /// seconds, is evicted: its publishers, tokens, tracker and image are
+    /// dropped (`robots_evicted`), making room for another.
+    pub robot_idle_s: f64,
+    /// The worker is stuck when no pair finished for this long, seconds,
+    /// while frames waited: the server then exits with an error (its tokens
+    /// go, systemd restarts it), as when the worker thread dies.
+    pub worker_stall_s: f64,
     /// Folder of templates named `<robot>.json`; enrolment writes there.
     pub template_dir: Option<PathBuf>,
     /// Template file of a robot (takes precedence over `template_dir`).
@@ -72,6 +81,8 @@ impl Default for ServerSection {
             node_name: "perception-server".into(),
             robots: Vec::new(),
             max_robots: 16,
+            robot_idle_s: 30.0,
+            worker_stall_s: 10.0,
             template_dir: None,
             templates: BTreeMap::new(),
             calibration: None,
@@ -96,6 +107,9 @@ impl Validate for ServerSection {
             validate_name("robot id", robot).map_err(|e| name_error("robots", e))?;
         }
         check_range(prefix, "max_robots", self.max_robots, 1, 1024)?;
+        check_range(prefix, "robots", self.robots.len(), 0, self.max_robots)?;
+        check_range(prefix, "robot_idle_s", self.robot_idle_s, 1.0, 86_400.0)?;
+        check_range(prefix, "worker_stall_s", self.worker_stall_s, 1.0, 3600.0)?;
         if let Some(id) = &self.id {
             validate_name("server id", id).map_err(|e| name_error("id", e))?;
         }

@@ -33,7 +33,7 @@
 //! named thread; zenoh's callbacks only move data.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -41,6 +41,7 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use sf_shared::fleet::FleetWatch;
 use sf_shared::keys::{self, RobotKeys};
+use sf_shared::log_limit::{self, LogLimiter};
 use sf_shared::pairing::{FramePairer, PairerConfig};
 use sf_shared::publish::{declare_server_alive, PreviewPublisher, StreamPublisher};
 use sf_shared::wire::{self, Command, CommandAction, StereoFrame, TargetEstimate, Telemetry};
@@ -51,6 +52,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
+use super::admission::{Admission, Admit};
 use super::config::ServerConfig;
 use super::ownership::Ownership;
 use super::pipeline::{EnrolReply, Perception, RobotState};
@@ -143,6 +145,14 @@ struct InboxState {
     /// Payloads on keys that name no valid robot.
     unattributed: u64,
     max_robots: usize,
+    /// The robots served (at most `max_robots`) and their last activity.
+    admission: Admission,
+    /// Robots evicted from `admission`, for the worker to drop.
+    evicted: Vec<String>,
+    /// Payloads of new robots refused for want of room.
+    payloads_over_robot_limit: u64,
+    /// Idle robots evicted.
+    robots_evicted: u64,
     /// Which robots are ours; replaced by the fleet task.
     ownership: Ownership,
     /// Bumped at every change of `ownership`.
@@ -150,8 +160,44 @@ struct InboxState {
 }
 
 impl InboxState {
+    /// Notes activity of `robot`; false when there is no room for it.
+    fn admit(&mut self, robot: &str) -> bool {
+        match self.admission.admit(robot, Instant::now()) {
+            Admit::Known | Admit::New => true,
+            Admit::Replacing(idle) => {
+                self.forget(idle);
+                true
+            }
+            Admit::Refused => {
+                self.payloads_over_robot_limit += 1;
+                false
+            }
+        }
+    }
+
+    /// Drops what the inbox holds of an evicted robot; the worker drops
+    /// its publishers, tokens, tracker and image.
+    fn forget(&mut self, robot: String) {
+        self.counters.remove(&robot);
+        self.newest.remove(&robot);
+        self.robots_evicted += 1;
+        self.evicted.push(robot);
+    }
+
+    /// Evicts the robots idle `[server] robot_idle_s` or longer.
+    fn sweep_idle(&mut self) {
+        for robot in self.admission.sweep(Instant::now()) {
+            self.forget(robot);
+        }
+    }
+
+    /// Since when the longest-waiting pair has waited, if one waits.
+    fn oldest_waiting(&self) -> Option<Instant> {
+        self.newest.values().map(|(_, _, since)| *since).min()
+    }
+
     fn count(&mut self, robot: &str, counter: &'static str) {
-        if !self.counters.contains_key(robot) && self.counters.len() >= self.max_robots {
+        if !self.admit(robot) {
             self.unattributed += 1;
             return;
         }
@@ -169,9 +215,29 @@ struct Inbox {
     state: Mutex<InboxState>,
     ready: Condvar,
     stop: AtomicBool,
+    /// Origin of `progress_ms`.
+    epoch: Instant,
+    /// When the worker last finished a unit of work (ms since `epoch`):
+    /// the watchdog's view of it.
+    progress_ms: AtomicU64,
 }
 
 impl Inbox {
+    fn mark_progress(&self) {
+        let ms = u64::try_from(self.epoch.elapsed().as_millis()).unwrap_or(u64::MAX);
+        self.progress_ms.store(ms, Ordering::Relaxed);
+    }
+
+    /// `Some(how long)` when frames have waited `stall` or longer and the
+    /// worker has finished nothing for as long: it is stuck.
+    fn stalled(&self, stall: Duration) -> Option<Duration> {
+        let oldest = self.lock().oldest_waiting()?;
+        let progress = self.epoch + Duration::from_millis(self.progress_ms.load(Ordering::Relaxed));
+        let now = Instant::now();
+        let idle = now.saturating_duration_since(progress);
+        (now.saturating_duration_since(oldest) >= stall && idle >= stall).then_some(idle)
+    }
+
     fn lock(&self) -> MutexGuard<'_, InboxState> {
         // A panic elsewhere while holding the lock leaves plain data behind;
         // keep serving rather than propagate it.
@@ -191,6 +257,10 @@ impl Inbox {
         }
         let bytes = sample.payload().to_bytes();
         state.count(&robot, "payloads_received");
+        if !state.admission.contains(&robot) {
+            // No room: refused and counted.
+            return;
+        }
         let frame = match wire::decode::<StereoFrame>(&bytes) {
             Ok(frame) => frame,
             Err(err) => {
@@ -239,6 +309,9 @@ impl Inbox {
                 ..
             }) if robot_id == robot => {
                 state.count(&robot, "enrol_commands");
+                if !state.admission.contains(&robot) {
+                    return;
+                }
                 push_enrolment(
                     &mut state,
                     EnrolRequest {
@@ -258,6 +331,11 @@ impl Inbox {
         }
     }
 }
+
+/// Warnings that frames or commands from outside can trigger, rate-limited
+/// (`suppressed` counts the lines held back; the counters count them all).
+static ENROL_FAILED_LOG: LogLimiter = LogLimiter::new(log_limit::DEFAULT_INTERVAL);
+static ESTIMATE_UNPUBLISHED_LOG: LogLimiter = LogLimiter::new(log_limit::DEFAULT_INTERVAL);
 
 /// Enrolment requests waiting; more than this and the oldest is refused.
 const MAX_PENDING_ENROLMENTS: usize = 8;
@@ -331,11 +409,65 @@ struct Worker {
     robots: BTreeMap<String, ServedRobot>,
     /// The `ownership_version` last acted on.
     ownership_seen: Option<u64>,
+    /// A fault to inject (tests only, [`TEST_FAULT_ENV`]).
+    fault: Option<TestFault>,
+}
+
+/// The environment variable that makes the worker fail on its first frame,
+/// for the tests of the server's fate (`panic` or `stall`); never set it in
+/// a deployment.
+pub const TEST_FAULT_ENV: &str = "SF_PERCEPTION_TEST_FAULT";
+
+/// What [`TEST_FAULT_ENV`] asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TestFault {
+    /// The worker thread panics.
+    Panic,
+    /// The worker thread sleeps (as if stuck in inference).
+    Stall,
+}
+
+impl TestFault {
+    fn from_env() -> Option<Self> {
+        match std::env::var(TEST_FAULT_ENV).ok()?.as_str() {
+            "panic" => Some(TestFault::Panic),
+            "stall" => Some(TestFault::Stall),
+            _ => None,
+        }
+    }
+
+    fn inject(self) {
+        tracing::error!("{TEST_FAULT_ENV}: injecting a worker {self:?}");
+        match self {
+            TestFault::Panic => panic!("{TEST_FAULT_ENV}=panic"),
+            TestFault::Stall => loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            },
+        }
+    }
 }
 
 impl Worker {
+    /// Drops the robots the inbox evicted: publishers, tokens, tracker, image.
+    fn drop_evicted(&mut self) {
+        let gone = std::mem::take(&mut self.inbox.lock().evicted);
+        for robot in gone {
+            if self.robots.remove(&robot).is_some() {
+                tracing::debug!(robot, "evicted an idle robot");
+            }
+        }
+    }
+
     fn serve_robot(&mut self, robot_id: &str) -> Result<(), ServiceError> {
         if !self.robots.contains_key(robot_id) {
+            self.drop_evicted();
+            // Only admitted robots, so never more than `max_robots`.
+            if !self.inbox.lock().admission.contains(robot_id) {
+                return Err(declare_error(
+                    format!("robot {robot_id}"),
+                    "not admitted: the server serves its `max_robots` already",
+                ));
+            }
             let keys = RobotKeys::new(robot_id).map_err(|e| declare_error("robot keys", e))?;
             let node = &self.config.server.node_name;
             // Bincode on the stream's key and its JSON view on the mirror key
@@ -492,13 +624,17 @@ impl Worker {
         let period = Duration::from_secs_f64(self.config.server.telemetry_period_s);
         let mut next_tick = Instant::now() + period;
         while !self.inbox.stop.load(Ordering::Relaxed) {
+            self.inbox.mark_progress();
             self.reconcile();
+            self.drop_evicted();
             match self.next_work(next_tick) {
                 Work::Frame(robot, frame, received) => self.process(&robot, &frame, received),
                 Work::Enrol(request) => self.enrol(request),
                 Work::Idle => {}
             }
             if Instant::now() >= next_tick {
+                self.inbox.lock().sweep_idle();
+                self.drop_evicted();
                 self.publish_telemetry(period);
                 next_tick = Instant::now() + period;
             }
@@ -513,6 +649,9 @@ impl Worker {
             tracing::error!(robot = robot_id, "{err}");
             return;
         }
+        if let Some(fault) = self.fault {
+            fault.inject();
+        }
         let Some(served) = self.robots.get_mut(robot_id) else {
             return;
         };
@@ -521,7 +660,13 @@ impl Worker {
                 served.state.count("frames_processed");
                 served.processed_since_tick += 1;
                 if let Err(err) = served.target.put_blocking(&estimate) {
-                    tracing::warn!(robot = robot_id, "publishing the estimate: {err}");
+                    if let Some(suppressed) = ESTIMATE_UNPUBLISHED_LOG.allow() {
+                        tracing::warn!(
+                            robot = robot_id,
+                            suppressed,
+                            "publishing the estimate: {err}"
+                        );
+                    }
                     served.state.count("estimates_unpublished");
                 }
                 publish_people(&mut self.perception, served);
@@ -603,8 +748,14 @@ impl Worker {
         };
         if reply.ok {
             tracing::info!(robot = request.robot, person = ?reply.person_index, "enrolled");
-        } else {
-            tracing::warn!(robot = request.robot, "enrolment failed: {:?}", reply.error);
+        } else if let Some(suppressed) = ENROL_FAILED_LOG.allow() {
+            // Anyone who may publish a command can ask for enrolments.
+            tracing::warn!(
+                robot = request.robot,
+                suppressed,
+                "enrolment failed: {:?}",
+                reply.error
+            );
         }
         if let Some(channel) = request.reply {
             let _ = channel.send(reply);
@@ -618,10 +769,15 @@ impl Worker {
             // Robots another server owns now report there.
             counters.retain(|robot, _| state.ownership.owns(robot));
             let stats = state.pairer.stats();
+            let limits = [
+                ("payloads_over_robot_limit", state.payloads_over_robot_limit),
+                ("robots_evicted", state.robots_evicted),
+            ];
             drop(state);
             // The pairer's counters are global; report them with every robot.
             for counters in counters.values_mut() {
                 counters.insert("pairer_dropped_messages", stats.dropped_messages());
+                counters.extend(limits);
             }
             counters
         };
@@ -836,11 +992,22 @@ pub async fn serve(
             counters: BTreeMap::new(),
             unattributed: 0,
             max_robots: config.server.max_robots,
+            admission: Admission::new(
+                config.server.max_robots,
+                Duration::from_secs_f64(config.server.robot_idle_s),
+                config.server.robots.iter().cloned(),
+                Instant::now(),
+            ),
+            evicted: Vec::new(),
+            payloads_over_robot_limit: 0,
+            robots_evicted: 0,
             ownership,
             ownership_version: 0,
         }),
         ready: Condvar::new(),
         stop: AtomicBool::new(false),
+        epoch: Instant::now(),
+        progress_ms: AtomicU64::new(0),
     });
 
     // The network loads on the worker thread (it owns it); wait for the
@@ -851,9 +1018,12 @@ pub async fn serve(
     let worker_inbox = inbox.clone();
     let worker_runtime = tokio::runtime::Handle::current();
     let worker_id = server_id.clone();
+    // Completes when the worker thread ends, by return or by panic.
+    let (finished_tx, finished_rx) = tokio::sync::oneshot::channel::<()>();
     let worker = std::thread::Builder::new()
         .name("perception".into())
         .spawn(move || {
+            let _finished = Finished(Some(finished_tx));
             let perception = match perception(&worker_config) {
                 Ok(p) => p,
                 Err(err) => {
@@ -871,6 +1041,7 @@ pub async fn serve(
                 inbox: worker_inbox,
                 robots: BTreeMap::new(),
                 ownership_seen: None,
+                fault: TestFault::from_env(),
             }
             .run();
         })
@@ -932,6 +1103,12 @@ pub async fn serve(
                 // Another server's robot: it answers; this one stays silent.
                 continue;
             }
+            if !query_inbox.lock().admit(&robot) {
+                let _ = query
+                    .reply_err("the server serves its `max_robots` already")
+                    .await;
+                continue;
+            }
             let person_index = query
                 .parameters()
                 .get("person")
@@ -963,19 +1140,87 @@ pub async fn serve(
             });
         }
     };
-    tokio::select! {
-        () = shutdown => {}
-        () = queries => {}
-    }
+    let stall = Duration::from_secs_f64(config.server.worker_stall_s);
+    let watchdog_inbox = inbox.clone();
+    let watchdog = async move {
+        let mut tick = tokio::time::interval(Duration::from_millis(250));
+        loop {
+            tick.tick().await;
+            if let Some(idle) = watchdog_inbox.stalled(stall) {
+                return idle;
+            }
+        }
+    };
+    // A dead or stuck worker ends the server with an error: its tokens go
+    // with the session, scale-out moves its robots, and systemd restarts
+    // it (docs/deploy.md).
+    let fate = tokio::select! {
+        () = shutdown => Fate::Shutdown,
+        () = queries => Fate::Shutdown,
+        _ = finished_rx => Fate::WorkerEnded,
+        idle = watchdog => Fate::Stuck(idle),
+    };
     if let Some(task) = fleet_task {
         task.abort();
     }
     inbox.stop.store(true, Ordering::Relaxed);
     inbox.ready.notify_all();
-    let joined = tokio::task::spawn_blocking(move || worker.join()).await;
-    let _ = session.close().await;
-    match joined {
-        Ok(Ok(())) => Ok(()),
-        _ => Err(ServiceError::Worker("panicked".into())),
+    let result = match fate {
+        Fate::Stuck(idle) => {
+            // Never joined: the thread may not come back.
+            tracing::error!("worker stuck: no pair finished for {idle:?} while frames waited");
+            Err(ServiceError::Worker(format!(
+                "stuck: no pair finished for {:.1} s while frames waited (worker_stall_s {})",
+                idle.as_secs_f64(),
+                config.server.worker_stall_s
+            )))
+        }
+        Fate::Shutdown | Fate::WorkerEnded => {
+            match tokio::task::spawn_blocking(move || worker.join()).await {
+                Ok(Ok(())) if fate == Fate::Shutdown => Ok(()),
+                Ok(Ok(())) => Err(ServiceError::Worker("ended".into())),
+                Ok(Err(panic)) => Err(ServiceError::Worker(format!(
+                    "panicked: {}",
+                    panic_message(panic.as_ref())
+                ))),
+                Err(err) => Err(ServiceError::Worker(format!("joining: {err}"))),
+            }
+        }
+    };
+    drop(_server_token);
+    if tokio::time::timeout(Duration::from_secs(5), session.close())
+        .await
+        .is_err()
+    {
+        tracing::warn!("closing the zenoh session took over 5 s");
     }
+    result
+}
+
+/// How [`serve`] ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fate {
+    Shutdown,
+    WorkerEnded,
+    Stuck(Duration),
+}
+
+/// Completes the worker's `finished` channel when dropped: on return and
+/// while a panic unwinds.
+struct Finished(Option<tokio::sync::oneshot::Sender<()>>);
+
+impl Drop for Finished {
+    fn drop(&mut self) {
+        if let Some(tx) = self.0.take() {
+            let _ = tx.send(());
+        }
+    }
+}
+
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown payload".into())
 }

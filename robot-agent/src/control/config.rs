@@ -92,9 +92,38 @@ pub struct FollowConfig {
     pub target_velocity_filter_s: f64,
     /// Longest prediction of the person's motion, seconds.
     pub max_prediction_s: f64,
-    /// Fraction of the person's speed away from the robot fed forward into
-    /// the forward command (needs `predict_target_motion`; 0 = pure PID).
+    /// Gain on the person's speed fed forward into the forward command (and
+    /// their lateral speed into the turn rate): 1 matches it, 0 = pure PID.
+    /// With `pursuit` the speed comes from the target-motion filter, without
+    /// it from the low-pass velocity (`predict_target_motion`).
     pub speed_feed_forward: f64,
+    /// Pursuit (control/pursuit.rs): feed-forward from a Kalman filter of the
+    /// person's motion in the odometry frame, weighted by its confidence, and
+    /// a stop plan that keeps `min_stop_distance_m`.
+    pub pursuit: bool,
+    /// Closest the robot may come to a person who stops, metres (the stop
+    /// plan caps the forward speed so that it can still brake in time).
+    pub min_stop_distance_m: f64,
+    /// Time from a stop being visible in a frame to the robot braking, on
+    /// top of the measured latency, seconds.
+    pub stop_reaction_s: f64,
+    /// Spectral density of the person's acceleration in the motion filter,
+    /// m^2/s^3.
+    pub target_accel_noise_m2_per_s3: f64,
+    /// Velocity sigma up to which the feed-forward has full weight, m/s.
+    pub feed_forward_sigma_full_m_per_s: f64,
+    /// Velocity sigma from which the feed-forward has no weight, m/s.
+    pub feed_forward_sigma_zero_m_per_s: f64,
+    /// Age of the newest measurement (capture to now) up to which the
+    /// feed-forward has full weight, seconds.
+    pub feed_forward_fade_after_s: f64,
+    /// Age from which it has none, seconds.
+    pub feed_forward_zero_after_s: f64,
+    /// How far short of `target_distance_m` the robot may end when the person
+    /// stops suddenly, metres (it does not back up): while the person walks
+    /// the robot keeps the rest of its expected stopping travel (latency and
+    /// one frame interval unseen, then braking) as extra distance.
+    pub stop_allowance_m: f64,
     /// Forward offset of the camera rig from the robot's turning centre, metres.
     pub camera_forward_offset_m: f64,
     /// While searching, turn towards the side the target was last seen at this
@@ -124,11 +153,21 @@ impl Default for FollowConfig {
                 integral_limit: 0.5,
                 derivative_filter_s: 0.2,
             },
-            max_linear_m_per_s: 0.6,
+            // The P3-AT's published top speed (ARIA's p3at.p TransVelMax
+            // 700 mm/s; its absolute cap, 1200 mm/s, is for other loads):
+            // a walker at 0.5-0.65 m/s is matched with room to close a gap.
+            max_linear_m_per_s: 0.7,
             max_angular_rad_per_s: 1.0,
             allow_reverse: false,
             max_reverse_m_per_s: 0.2,
+            // Above the firmware's default 300 mm/s^2 (slow to re-close a
+            // gap after a restart), inside its TransAccelTop of 1000 mm/s^2.
+            // The wheels must be set to match (`[pioneer]` SETA rates;
+            // `scene run` does it for the simulated robot when unset).
             linear_accel_m_per_s2: 0.5,
+            // TransAccelTop, the firmware's firmest braking: the pursuit's
+            // stop plan counts on it (deploy/config/agent.toml sets
+            // trans_decel_mm_per_s2 = 1000 on the robot).
             linear_decel_m_per_s2: 1.0,
             angular_accel_rad_per_s2: 2.0,
             turn_in_place_rad: 0.35,
@@ -141,7 +180,16 @@ impl Default for FollowConfig {
             predict_target_motion: true,
             target_velocity_filter_s: 0.5,
             max_prediction_s: 0.5,
-            speed_feed_forward: 0.0,
+            speed_feed_forward: 1.0,
+            pursuit: true,
+            min_stop_distance_m: 1.6,
+            stop_reaction_s: 0.3,
+            target_accel_noise_m2_per_s3: 0.1,
+            feed_forward_sigma_full_m_per_s: 0.25,
+            feed_forward_sigma_zero_m_per_s: 0.5,
+            feed_forward_fade_after_s: 0.6,
+            feed_forward_zero_after_s: 1.2,
+            stop_allowance_m: 0.12,
             camera_forward_offset_m: 0.0,
             search_turn_rad_per_s: 0.0,
             require_server_liveliness: true,
@@ -281,6 +329,50 @@ impl Validate for FollowConfig {
             self.camera_forward_offset_m,
             -1.0,
             1.0,
+        )?;
+        check_range(
+            prefix,
+            "min_stop_distance_m",
+            self.min_stop_distance_m,
+            0.3,
+            self.target_distance_m,
+        )?;
+        check_range(prefix, "stop_reaction_s", self.stop_reaction_s, 0.0, 2.0)?;
+        check_range(
+            prefix,
+            "target_accel_noise_m2_per_s3",
+            self.target_accel_noise_m2_per_s3,
+            0.001,
+            100.0,
+        )?;
+        check_range(
+            prefix,
+            "feed_forward_sigma_full_m_per_s",
+            self.feed_forward_sigma_full_m_per_s,
+            0.0,
+            5.0,
+        )?;
+        check_range(
+            prefix,
+            "feed_forward_sigma_zero_m_per_s",
+            self.feed_forward_sigma_zero_m_per_s,
+            self.feed_forward_sigma_full_m_per_s,
+            5.0,
+        )?;
+        check_range(
+            prefix,
+            "feed_forward_fade_after_s",
+            self.feed_forward_fade_after_s,
+            0.0,
+            10.0,
+        )?;
+        check_range(prefix, "stop_allowance_m", self.stop_allowance_m, 0.0, 2.0)?;
+        check_range(
+            prefix,
+            "feed_forward_zero_after_s",
+            self.feed_forward_zero_after_s,
+            self.feed_forward_fade_after_s,
+            10.0,
         )?;
         check_range(
             prefix,

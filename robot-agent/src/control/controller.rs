@@ -35,6 +35,8 @@ use super::config::FollowConfig;
 use super::limits::slew;
 use super::odometry::{compose, inverse, transform_point, PoseHistory};
 use super::pid::Pid;
+use super::pursuit::{EstimateFlags, Pursuit, PursuitOutput, PursuitParams};
+use super::target_motion::MotionTuning;
 
 const NS_PER_S: f64 = 1e9;
 /// Odometry kept for latency compensation.
@@ -231,6 +233,8 @@ pub struct FollowController {
     hardware_estop: bool,
     latest: Option<Received>,
     track: Option<TargetTrack>,
+    /// The person's motion (Kalman filter) and the measured latency.
+    pursuit: Pursuit,
     history: PoseHistory,
     measured_velocity: Twist2D,
     range_pid: Pid,
@@ -250,6 +254,10 @@ impl FollowController {
         Self {
             range_pid: Pid::new(cfg.range_pid.clone()),
             bearing_pid: Pid::new(cfg.bearing_pid.clone()),
+            pursuit: Pursuit::new(MotionTuning {
+                accel_noise_m2_per_s3: cfg.target_accel_noise_m2_per_s3,
+                ..MotionTuning::default()
+            }),
             cfg,
             engagement: Engagement::Idle,
             engaged_at_ns: 0,
@@ -345,6 +353,7 @@ impl FollowController {
                     self.last_bearing_sign = estimate.bearing_rad.signum();
                 }
                 self.update_track(&estimate);
+                self.feed_pursuit(&estimate, received_ns);
                 self.latest = Some(Received {
                     estimate,
                     received_ns,
@@ -421,6 +430,72 @@ impl FollowController {
             return 0.0;
         }
         ((t.vx_m_per_s * dx + t.vy_m_per_s * dy) / distance).max(0.0)
+    }
+
+    /// Folds an estimate into the pursuit: its latency always, its position
+    /// when it is a measurement (not a prediction, not ambiguous).
+    fn feed_pursuit(&mut self, e: &TargetEstimate, received_ns: u64) {
+        self.pursuit.on_received(e.capture_ns, received_ns);
+        if !has_position(e.state) {
+            self.pursuit.reset();
+            return;
+        }
+        let measured = e.state == TrackState::Tracking
+            && e.range_method != sf_shared::wire::RangeMethod::Predicted
+            && !e.ambiguous;
+        let Some(then) = self.pose_at_capture(e.capture_ns).filter(|_| measured) else {
+            return;
+        };
+        let (x, y) = self.capture_point(e);
+        let (x_odom, y_odom) = transform_point(&then, x, y);
+        self.pursuit.on_fix(
+            e.capture_ns,
+            x_odom,
+            y_odom,
+            then.x_m,
+            then.y_m,
+            e.sigma_range_m,
+            e.sigma_bearing_rad,
+        );
+    }
+
+    /// The pursuit terms for this tick (`None` with `pursuit` off).
+    fn pursuit_plan(
+        &self,
+        e: &TargetEstimate,
+        target: &TargetView,
+        now_ns: u64,
+    ) -> Option<PursuitOutput> {
+        if !self.cfg.pursuit {
+            return None;
+        }
+        let heading_rad = self.history.latest().map_or(0.0, |(ns, pose)| {
+            self.extrapolate(ns, pose, now_ns).theta_rad
+        });
+        let params = PursuitParams {
+            feed_forward_gain: self.cfg.speed_feed_forward,
+            min_stop_distance_m: self.cfg.min_stop_distance_m,
+            decel_m_per_s2: self.cfg.linear_decel_m_per_s2,
+            stop_reaction_s: self.cfg.stop_reaction_s,
+            sigma_full_m_per_s: self.cfg.feed_forward_sigma_full_m_per_s,
+            sigma_zero_m_per_s: self.cfg.feed_forward_sigma_zero_m_per_s,
+            fade_after_s: self.cfg.feed_forward_fade_after_s,
+            zero_after_s: self.cfg.feed_forward_zero_after_s,
+            stop_allowance_m: self.cfg.stop_allowance_m,
+        };
+        let flags = EstimateFlags {
+            coasting: e.state == TrackState::Coasting
+                || e.range_method == sf_shared::wire::RangeMethod::Predicted,
+            ambiguous: e.ambiguous,
+        };
+        Some(self.pursuit.plan(
+            &params,
+            now_ns,
+            target.range_m,
+            target.bearing_rad,
+            heading_rad,
+            flags,
+        ))
     }
 
     /// The target relative to the robot at capture time (camera offset applied).
@@ -523,6 +598,7 @@ impl FollowController {
         self.link_up = false;
         self.contact_samples = 0;
         self.history.clear();
+        self.pursuit.reset();
     }
 
     fn reset_loops(&mut self) {
@@ -631,11 +707,21 @@ impl FollowController {
         // Hard cap: never forward towards a person closer than the target
         // distance. Turning in place only sets the forward target to zero, so
         // the robot decelerates into the turn instead of braking hard.
-        let hard_forward_max = if closer_than_target { 0.0 } else { linear_cap };
+        // Pursuit relaxes the first rule only as far as the person walks
+        // away (never closing a gap below the target distance) and caps the
+        // forward target by its stop plan.
+        let plan = self.pursuit_plan(&received.estimate, &target, now_ns);
+        let hard_forward_max = match (closer_than_target, plan) {
+            (false, _) => linear_cap,
+            (true, Some(p)) => p.below_goal_max_m_per_s.min(linear_cap),
+            (true, None) => 0.0,
+        };
         let forward_max = if self.turning_in_place {
             0.0
         } else {
-            hard_forward_max
+            plan.map_or(hard_forward_max, |p| {
+                hard_forward_max.min(p.stop_cap_m_per_s)
+            })
         };
         let reverse_max = if self.cfg.allow_reverse && !self.turning_in_place {
             self.cfg.max_reverse_m_per_s.min(linear_cap)
@@ -643,9 +729,13 @@ impl FollowController {
             0.0
         };
 
+        // While a walker is fed forward the dead band fades out: inside it
+        // the robot would drift to its edge instead of holding the distance.
+        let goal_offset_m = plan.map_or(0.0, |p| p.goal_offset_m);
+        let band_m = self.cfg.range_dead_band_m * (1.0 - plan.map_or(0.0, |p| p.weight));
         let range_error = dead_band(
-            target.range_m - self.cfg.target_distance_m,
-            self.cfg.range_dead_band_m,
+            target.range_m - self.cfg.target_distance_m - goal_offset_m,
+            band_m,
         ) * self.forward_gain_scale(received.estimate.sigma_range_m);
         let linear_target = if forward_max == 0.0 && reverse_max == 0.0 {
             self.range_pid.reset();
@@ -653,8 +743,10 @@ impl FollowController {
         } else {
             // Feed-forward of the person's speed away from the robot, so the
             // PID need not hold a range error to keep pace with a walker.
-            let feed_forward =
-                self.away_speed_m_per_s(&received.estimate) * self.cfg.speed_feed_forward;
+            let feed_forward = match plan {
+                Some(p) => p.forward_m_per_s,
+                None => self.away_speed_m_per_s(&received.estimate) * self.cfg.speed_feed_forward,
+            };
             let pid = self.range_pid.update(
                 range_error,
                 dt_s,
@@ -664,9 +756,14 @@ impl FollowController {
             (pid + feed_forward).clamp(-reverse_max, forward_max)
         };
         let bearing_error = dead_band(target.bearing_rad, self.cfg.bearing_dead_band_rad);
-        let angular_target =
-            self.bearing_pid
-                .update(bearing_error, dt_s, -angular_cap, angular_cap);
+        let turn_feed = plan.map_or(0.0, |p| p.turn_rad_per_s);
+        let angular_target = (self.bearing_pid.update(
+            bearing_error,
+            dt_s,
+            -angular_cap - turn_feed,
+            angular_cap - turn_feed,
+        ) + turn_feed)
+            .clamp(-angular_cap, angular_cap);
 
         self.apply(
             linear_target,
@@ -762,7 +859,18 @@ impl FollowController {
         let now = self.extrapolate(latest_ns, latest_pose, now_ns);
         let (mut x_odom, mut y_odom) = transform_point(&then, x_capture, y_capture);
         let mut predicted = false;
-        if self.cfg.predict_target_motion {
+        // With pursuit the motion filter's velocity (it sees a stop within a
+        // fix or two), else the low-pass one.
+        let filtered = self
+            .pursuit
+            .motion_at(now_ns)
+            .filter(|m| self.cfg.pursuit && m.fixes >= TRACK_MIN_SAMPLES);
+        if let (true, Some(m)) = (self.cfg.predict_target_motion, filtered) {
+            let horizon_s = latency_s.min(self.cfg.max_prediction_s);
+            x_odom += m.vx_m_per_s * horizon_s;
+            y_odom += m.vy_m_per_s * horizon_s;
+            predicted = true;
+        } else if self.cfg.predict_target_motion {
             if let Some(t) = self
                 .track
                 .filter(|t| t.capture_ns == e.capture_ns && t.samples >= TRACK_MIN_SAMPLES)

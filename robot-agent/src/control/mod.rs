@@ -14,6 +14,8 @@
 //! - [`limits`]: acceleration (slew) limiting;
 //! - [`controller`]: the state machine (idle, following, searching, safety
 //!   stop, e-stop) and the safety rules;
+//! - [`target_motion`]: a constant-velocity Kalman filter of the person in
+//!   the odometry frame; [`pursuit`]: the feed-forward and stop plan on it;
 //! - [`config`]: gains, limits and timeouts, validated with the key named.
 
 pub mod config;
@@ -21,6 +23,8 @@ pub mod controller;
 pub mod limits;
 pub mod odometry;
 pub mod pid;
+pub mod pursuit;
+pub mod target_motion;
 
 pub use config::{FollowConfig, PidGains};
 pub use controller::{BaseFeedback, ControlOutput, FollowController, StopReason};

@@ -2,7 +2,7 @@
 # The main job: a complete follow run in simulation on this machine, no
 # robot attached, and its report under out/<run>/.
 #
-#   bash deploy/demo.sh [SCENARIO] [--lock-step]
+#   bash deploy/demo.sh [SCENARIO] [--lock-step [--virtual-latency-ms MS]]
 #
 # SCENARIO is a name from deploy/scenarios/ (default straight-stop-restart)
 # or a path to a scenario TOML. What runs, all of it real code over real
@@ -22,7 +22,9 @@
 # --lock-step makes every frame wait for its estimate, at 5 Hz, on a virtual
 # clock shared by the simulated Pioneer, the agent and the cameras: time
 # stands still while the server works, so the run comes out the same on any
-# CPU (slower than real time on a small one; docs/simulation.md).
+# CPU (slower than real time on a small one; docs/simulation.md). Each
+# estimate still arrives a virtual perception latency after its capture:
+# the server's measured per-pair time, or --virtual-latency-ms MS.
 set -Eeuo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -31,16 +33,30 @@ cd "$ROOT"
 
 SCENARIO_ARG=straight-stop-restart
 LOCK_STEP=()
-for arg in "$@"; do
-    case "$arg" in
+LATENCY=()
+while (($#)); do
+    case "$1" in
     --lock-step) LOCK_STEP=(--lock-step 10 --frame-rate-hz 5) ;;
+    --virtual-latency-ms)
+        [[ $# -ge 2 ]] || {
+            echo "demo: --virtual-latency-ms needs a value (MS or measured)" >&2
+            exit 2
+        }
+        LATENCY=(--virtual-latency-ms "$2")
+        shift
+        ;;
     -h | --help)
-        sed -n '2,24p' "$0"
+        sed -n '2,26p' "$0"
         exit 0
         ;;
-    *) SCENARIO_ARG="$arg" ;;
+    *) SCENARIO_ARG="$1" ;;
     esac
+    shift
 done
+if ((${#LATENCY[@]})) && ! ((${#LOCK_STEP[@]})); then
+    echo "demo: --virtual-latency-ms needs --lock-step (real time has real latency)" >&2
+    exit 2
+fi
 if [[ -f $SCENARIO_ARG ]]; then
     SCENARIO="$(cd "$(dirname "$SCENARIO_ARG")" && pwd)/$(basename "$SCENARIO_ARG")"
 else
@@ -88,21 +104,9 @@ robots = ["$ROBOT"]
 template_dir = "templates"
 EOF
 
-# On a small CPU-only machine the network answers about once a second,
-# 0.6-1.2 s after capture: in real time the agent must wait that long for an
-# estimate before it calls the target stale (the defaults suit a GPU server).
-# In lock-step no estimate is older than one frame in virtual time, so the
-# defaults apply.
-if ((${#LOCK_STEP[@]})); then
-    echo "# lock-step: the defaults" >"$OUT/agent.toml"
-else
-    cat >"$OUT/agent.toml" <<EOF
-[follow]
-estimate_timeout_s = 2.5
-estimate_slowdown_after_s = 1.5
-max_estimate_latency_s = 2.0
-EOF
-fi
+# The agent runs with its defaults, the timeouts included, in both clocks:
+# what a user who changes nothing gets.
+echo "# the defaults" >"$OUT/agent.toml"
 
 echo "demo: [2/4] perception server on $ENDPOINT"
 "$BIN/perception-server" run --config "$OUT/server.toml" --listen "$ENDPOINT" >"$OUT/server.log" 2>&1 &
@@ -119,8 +123,8 @@ kill -0 "$SERVER" 2>/dev/null || fail "perception-server exited; see $OUT/server
 echo "demo: [3/4] agent + simulated Pioneer + simulated cameras: scenario $NAME ${LOCK_STEP[*]:-(real time)}"
 RUST_LOG=warn,robot_agent=info "$BIN/robot-agent" scene run --scenario "$SCENARIO" --robot-id "$ROBOT" \
     --config "$OUT/agent.toml" \
-    --connect "$ENDPOINT" --connect "$RECORDER_ENDPOINT" \
-    --truth "$OUT/truth.jsonl" --follow "${LOCK_STEP[@]}" >"$OUT/agent.log" 2>&1 ||
+    --connect "$ENDPOINT" --connect "$RECORDER_ENDPOINT" "${AGENT_CONSOLE[@]}" \
+    --truth "$OUT/truth.jsonl" --follow "${LOCK_STEP[@]}" "${LATENCY[@]}" >"$OUT/agent.log" 2>&1 ||
     fail "robot-agent scene run; see $OUT/agent.log"
 echo "demo:   $(tail -n 1 "$OUT/agent.log")"
 kill -INT "$RECORDER" 2>/dev/null || true

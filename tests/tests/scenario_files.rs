@@ -9,12 +9,14 @@ use opencv::prelude::*;
 use robot_agent::scene::{default_asset_dirs, RobotPose, Scenario, World};
 
 /// The scenarios the issue asks for.
-const REQUIRED: [&str; 5] = [
+const REQUIRED: [&str; 7] = [
     "straight-stop-restart",
     "turn",
     "lighting",
     "crossing",
     "lookalike",
+    "brisk-walk",
+    "faster-than-robot",
 ];
 
 fn scenario_files() -> Vec<PathBuf> {

@@ -1,21 +1,24 @@
 //! Closed-loop follow runs of every shipped scenario, the demo's path as a
 //! test (harness: `scenario_util`), scored by the report.
 //!
-//! Bounds from the issue: the robot ends within 0.3 m of 2 m behind the
-//! stopped target, never comes closer than 1 m to it, never points at anyone
-//! else in the crossing and lighting runs, and never follows the look-alike
-//! for more than 1 s.
+//! Bounds from the issues: while the target walks the follow rmse stays
+//! within 0.25 m at 0.5 m/s (0.4 m on the brisk walk), the robot never comes
+//! closer than 1.6 m when the target stops, and it ends within 0.15 m of
+//! 2 m behind the stopped target; it never points at anyone else in the
+//! crossing and lighting runs and never follows the look-alike for more than
+//! 1 s; a target faster than the robot is never lost.
 //!
 //! The scenario runs are lock-step at 5 Hz on the simulation's virtual clock
-//! (each frame waits for its estimate; the robot, the controller and the
-//! people wait with it), so their reports do not depend on the CPU: the
-//! straight run is made twice, the second time with 400 ms of wall time
-//! added to every frame (a much slower machine), and the two reports must
-//! agree. A lock-step run takes about 1 s of wall time per frame on 2 loaded
-//! cores (30-40 s scenarios, 150-200 frames). The server-kill fault is real
-//! time (wall-clock reaction times are the point there); corrupt frames and
-//! serial noise are in `scenario_faults`. Skips loudly without the model or
-//! the binaries.
+//! with a virtual perception latency of 150 ms (each frame reaches the
+//! server 150 ms of virtual time after its capture, while the robot drives
+//! on; then the clock waits for the estimate), so their reports do not
+//! depend on the CPU: the faster-than-robot run is made twice, the second
+//! time with 400 ms of wall time added to every frame (a much slower
+//! machine), and the two reports must agree. A lock-step run takes about
+//! 1 s of wall time per frame on 2 loaded cores (22-36 s scenarios,
+//! 110-180 frames). The server-kill fault is real time (wall-clock reaction
+//! times are the point there); corrupt frames and serial noise are in
+//! `scenario_faults`. Skips loudly without the model or the binaries.
 
 mod scenario_util;
 
@@ -23,33 +26,82 @@ use std::time::Duration;
 
 use robot_agent::report::build::{Event, RecordedStatus};
 use robot_agent::report::Report;
-use scenario_util::{assert_ends_behind_the_stopped_target, follow_run, RunOptions};
+use scenario_util::{
+    assert_ends_behind_the_stopped_target, assert_follows_while_walking, follow_run, RunOptions,
+};
 
 /// How far two lock-step runs of one scenario may differ, metres. Measured
 /// spread: 2 mm (docs/simulation.md); the rest is margin for the remaining
 /// wall-clock jitter (control ticks, serial timing) on a loaded machine.
 const SAME_RUN_TOLERANCE_M: f64 = 0.05;
 
+/// Follow rmse bound while the target walks at 0.5 m/s, metres.
+const WALKING_RMSE_M: f64 = 0.25;
+
 fn lock_step(name: &str) -> Option<Report> {
     follow_run(name, &RunOptions::lock_step()).map(|run| run.report)
 }
 
 #[test]
-fn straight_stop_restart_ends_2_m_behind_whatever_the_cpu_speed() {
-    let Some(normal) = lock_step("straight-stop-restart") else {
+fn straight_stop_restart_keeps_2_m_while_walking_and_stops_short() {
+    let Some(report) = lock_step("straight-stop-restart") else {
         return;
     };
-    assert_ends_behind_the_stopped_target("straight-stop-restart", &normal);
-    assert!(normal.max_speed_mps > 0.1, "the robot never moved");
+    assert_follows_while_walking("straight-stop-restart", &report, WALKING_RMSE_M);
+    assert!(report.max_speed_mps > 0.1, "the robot never moved");
+    assert_eq!(report.restarts.len(), 2, "{:?}", report.restarts);
+    assert!(
+        report.reclose_max_s.is_some(),
+        "a gap never re-closed: {:?}",
+        report.restarts
+    );
+}
+
+#[test]
+fn brisk_walk_with_turns_is_followed_at_pace() {
+    let Some(report) = lock_step("brisk-walk") else {
+        return;
+    };
+    assert_follows_while_walking("brisk-walk", &report, 0.4);
+}
+
+#[test]
+fn a_target_faster_than_the_robot_is_kept_and_caught_whatever_the_cpu_speed() {
+    let Some(normal) = lock_step("faster-than-robot") else {
+        return;
+    };
+    assert_ends_behind_the_stopped_target("faster-than-robot", &normal);
+    let final_m = normal.final_distance_m.expect("frames");
+    assert!(
+        (final_m - 2.0).abs() <= 0.15,
+        "ends {final_m:.2} m from the stopped target\n{}",
+        normal.summary()
+    );
+    let closest = normal.closest_at_stop_m.expect("the target stops");
+    assert!(closest >= 1.6, "overshot to {closest:.2} m");
+    // Never lost: the server measured the target in (nearly) every frame it
+    // answered, and never someone else.
+    assert!(
+        normal.detected_fraction >= 0.95,
+        "target measured in only {:.0} % of the answered frames\n{}",
+        100.0 * normal.detected_fraction,
+        normal.summary()
+    );
+    assert_eq!(normal.wrong_target_s, 0.0, "{}", normal.summary());
+    // The robot drove at its limit (0.7 m/s) while the person walked away.
+    assert!(
+        normal.max_speed_mps >= 0.65,
+        "top speed {:.2} m/s",
+        normal.max_speed_mps
+    );
     let slow = RunOptions {
         extra_pause_ms: 400,
         tag: "-slow",
         ..RunOptions::lock_step()
     };
-    let Some(slow) = follow_run("straight-stop-restart", &slow) else {
+    let Some(slow) = follow_run("faster-than-robot", &slow) else {
         return;
     };
-    assert_ends_behind_the_stopped_target("straight-stop-restart, slower", &slow.report);
     let slow = slow.report;
     assert_eq!(slow.frames, normal.frames, "a frame was lost");
     let pairs = [
@@ -88,7 +140,7 @@ fn crossing_person_is_never_followed() {
     let Some(report) = lock_step("crossing") else {
         return;
     };
-    assert_ends_behind_the_stopped_target("crossing", &report);
+    assert_follows_while_walking("crossing", &report, WALKING_RMSE_M);
     assert_eq!(report.wrong_target_s, 0.0, "{}", report.summary());
 }
 
@@ -97,7 +149,7 @@ fn lighting_changes_never_switch_the_target() {
     let Some(report) = lock_step("lighting") else {
         return;
     };
-    assert_ends_behind_the_stopped_target("lighting", &report);
+    assert_follows_while_walking("lighting", &report, WALKING_RMSE_M);
     assert_eq!(report.wrong_target_s, 0.0, "{}", report.summary());
 }
 
@@ -106,7 +158,7 @@ fn turn_is_followed_round_the_corner() {
     let Some(report) = lock_step("turn") else {
         return;
     };
-    assert_ends_behind_the_stopped_target("turn", &report);
+    assert_follows_while_walking("turn", &report, WALKING_RMSE_M);
 }
 
 #[test]
@@ -114,7 +166,7 @@ fn lookalike_is_never_followed_for_more_than_a_second() {
     let Some(report) = lock_step("lookalike") else {
         return;
     };
-    assert_ends_behind_the_stopped_target("lookalike", &report);
+    assert_follows_while_walking("lookalike", &report, WALKING_RMSE_M);
     assert!(
         report.lookalike_longest_s <= 1.0,
         "followed the look-alike for {:.1} s",

@@ -149,6 +149,11 @@ pub enum Action {
         /// Follow once the perception server answers with a template loaded.
         #[arg(long)]
         follow: bool,
+        /// Lock-step: virtual perception latency, `measured` (the server's
+        /// newest per-pair time, `TargetEstimate.timings.total_ms`) or a
+        /// fixed number of milliseconds (0: none).
+        #[arg(long, value_name = "MS|measured", default_value = "measured", value_parser = parse_latency)]
+        virtual_latency_ms: LatencyArg,
     },
     /// Build a run's report from its truth and recorded events.
     Report {
@@ -174,6 +179,32 @@ pub enum Action {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// `--virtual-latency-ms`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LatencyArg {
+    /// The server's measured per-pair time.
+    Measured,
+    /// A fixed latency, milliseconds.
+    FixedMs(f64),
+}
+
+fn parse_latency(text: &str) -> Result<LatencyArg, String> {
+    use crate::scene::source::MAX_VIRTUAL_LATENCY_MS;
+    if text.trim() == "measured" {
+        return Ok(LatencyArg::Measured);
+    }
+    let ms: f64 = text
+        .trim()
+        .parse()
+        .map_err(|e| format!("{text:?}: expected `measured` or milliseconds: {e}"))?;
+    if !(0.0..=MAX_VIRTUAL_LATENCY_MS).contains(&ms) {
+        return Err(format!(
+            "{text:?}: the latency must be within 0-{MAX_VIRTUAL_LATENCY_MS} ms"
+        ));
+    }
+    Ok(LatencyArg::FixedMs(ms))
 }
 
 /// Serial noise for part of a run.
@@ -296,6 +327,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             corrupt_frames,
             serial_noise,
             follow,
+            virtual_latency_ms,
         } => {
             sim_run(SimRunArgs {
                 scenario,
@@ -310,6 +342,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                 corrupt_frames,
                 serial_noise,
                 follow,
+                virtual_latency_ms,
             })
             .await
         }
@@ -600,6 +633,7 @@ struct SimRunArgs {
     corrupt_frames: Option<std::ops::Range<u64>>,
     serial_noise: Option<SerialNoise>,
     follow: bool,
+    virtual_latency_ms: LatencyArg,
 }
 
 async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
@@ -610,7 +644,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     use crate::agent::{run_agent_with, AgentConfig, AgentOptions, Clock};
     use crate::capture::StereoSource;
     use crate::pioneer::{PioneerHandle, SerialOpener};
-    use crate::scene::{LockStepGate, Pacing, SimStereoSource};
+    use crate::scene::{LockStepGate, MeasuredLatency, Pacing, SimStereoSource, VirtualLatency};
     use crate::sim::{CorruptFrames, PtySim, SimClock, SimConfig};
 
     let mut cfg: AgentConfig = match &args.config {
@@ -628,6 +662,17 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     }
     let world = Arc::new(load_world_at(&args.scenario, args.frame_rate_hz)?);
     cfg.camera.frame_rate_hz = world.scenario().frame_rate_hz;
+    // The wheels brake and accelerate as the controller plans (its stop plan
+    // counts on its deceleration): where the config leaves the firmware's
+    // rates unset (300 mm/s^2, slower than the plan), they are set from the
+    // follow config, as deploy/config/agent.toml does for the real robot.
+    let rate_mm = |m_per_s2: f64| Some((m_per_s2 * 1000.0).round().clamp(1.0, 1000.0) as u16);
+    if cfg.pioneer.trans_decel_mm_per_s2.is_none() {
+        cfg.pioneer.trans_decel_mm_per_s2 = rate_mm(cfg.follow.linear_decel_m_per_s2);
+    }
+    if cfg.pioneer.trans_accel_mm_per_s2.is_none() {
+        cfg.pioneer.trans_accel_mm_per_s2 = rate_mm(cfg.follow.linear_accel_m_per_s2);
+    }
     cfg.validate("")
         .context("the configuration after command-line overrides")?;
     let keys = cfg.keys()?;
@@ -684,6 +729,31 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         follow_when_answered: args.follow,
         ..AgentOptions::default()
     };
+    let latency = match (lock_step_timeout, args.virtual_latency_ms) {
+        (None, _) => VirtualLatency::Zero,
+        (Some(_), LatencyArg::FixedMs(ms)) if ms > 0.0 => {
+            VirtualLatency::Fixed(Duration::from_secs_f64(ms / 1e3))
+        }
+        (Some(_), LatencyArg::FixedMs(_)) => VirtualLatency::Zero,
+        (Some(_), LatencyArg::Measured) => {
+            let measured = MeasuredLatency::default();
+            watch_server_time(
+                &session,
+                &keys.target(),
+                cfg.robot_id.clone(),
+                measured.clone(),
+            )
+            .await?;
+            VirtualLatency::Measured(measured)
+        }
+    };
+    let latency_label = match (&latency, args.virtual_latency_ms) {
+        (VirtualLatency::Measured(_), _) => {
+            "virtual latency: the server's measured time".to_string()
+        }
+        (VirtualLatency::Fixed(_), LatencyArg::FixedMs(ms)) => format!("virtual latency {ms} ms"),
+        _ => "no virtual latency".to_string(),
+    };
     let pacing = match lock_step_timeout {
         Some(timeout) => {
             let gate = LockStepGate::new(timeout).with_clock(clock.clone());
@@ -708,6 +778,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     }
     let source = SimStereoSource::new(Arc::clone(&world), Box::new(sim.handle().clone()), pacing)
         .with_extra_pause(Duration::from_millis(args.extra_pause_ms))
+        .with_virtual_latency(latency)
         .with_truth_file(&args.truth)
         .with_context(|| format!("creating {}", args.truth.display()))?;
     let truth_log = source.truth_log();
@@ -747,9 +818,9 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         run_s,
         world.scenario().frame_rate_hz,
         if lock_step_timeout.is_some() {
-            "lock-step"
+            format!("lock-step, {latency_label}")
         } else {
-            "real time"
+            "real time".to_string()
         },
         args.truth.display()
     );
@@ -797,6 +868,29 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     );
     drop(sim);
     Ok(())
+}
+
+/// Keeps `measured` at the server's newest per-pair time
+/// (`TargetEstimate.timings.total_ms` on `key`, this robot's only) for as
+/// long as the session lives.
+async fn watch_server_time(
+    session: &zenoh::Session,
+    key: &str,
+    robot_id: String,
+    measured: crate::scene::MeasuredLatency,
+) -> anyhow::Result<()> {
+    session
+        .declare_subscriber(key.to_string())
+        .callback(move |sample| {
+            if let Ok(e) = wire::decode::<TargetEstimate>(&sample.payload().to_bytes()) {
+                if e.robot_id == robot_id {
+                    measured.record_ms(f64::from(e.timings.total_ms));
+                }
+            }
+        })
+        .background()
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
 }
 
 /// Waits until something subscribes to `key` (the perception server to the

@@ -29,6 +29,11 @@ pub struct TruthLine {
     /// clocks (absent in older files: then `capture_ns`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wall_ns: Option<u64>,
+    /// Lock-step with a virtual latency: the virtual time from this frame's
+    /// capture to its estimate reaching the controller, milliseconds (the
+    /// report's latency then; absent in real time and in older files).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub virtual_latency_ms: Option<f64>,
     /// The truth of that frame.
     pub frame: FrameRecord,
 }
@@ -222,12 +227,12 @@ pub fn assemble(
                     range_m,
                     bearing_rad: e.bearing_rad.unwrap_or(0.0),
                     ambiguous: e.ambiguous,
-                    latency_ms: Some(
+                    latency_ms: Some(truth[i].virtual_latency_ms.unwrap_or_else(|| {
                         line.recv_ns
                             .saturating_sub(truth[i].wall_ns.unwrap_or(e.capture_ns))
                             as f64
-                            / 1e6,
-                    ),
+                            / 1e6
+                    })),
                 });
             }
             Event::Status(s) => {
@@ -355,6 +360,7 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
             .map(|(i, f)| TruthLine {
                 capture_ns: virtual0 + i as u64 * 200_000_000,
                 wall_ns: Some(wall0 + i as u64 * 1_000_000_000),
+                virtual_latency_ms: None,
                 frame: f.clone(),
             })
             .collect();
@@ -374,6 +380,18 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
         for e in &log.estimates {
             assert_eq!(e.latency_ms, Some(450.0), "{e:?}");
         }
+        // With a virtual latency the frame records it, and that is the latency.
+        let delayed: Vec<TruthLine> = truth
+            .iter()
+            .map(|t| TruthLine {
+                virtual_latency_ms: Some(150.0),
+                ..t.clone()
+            })
+            .collect();
+        let log = assemble(&scenario, 2.0, &delayed, &events, vec!["test".into()]);
+        for e in &log.estimates {
+            assert_eq!(e.latency_ms, Some(150.0), "{e:?}");
+        }
     }
 
     #[test]
@@ -388,6 +406,7 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
             .map(|(i, f)| TruthLine {
                 capture_ns: t0 + i as u64 * 500_000_000,
                 wall_ns: None,
+                virtual_latency_ms: None,
                 frame: f.clone(),
             })
             .collect();
@@ -475,6 +494,7 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
             let line = TruthLine {
                 capture_ns: i as u64,
                 wall_ns: (i == 1).then_some(7),
+                virtual_latency_ms: None,
                 frame: f.clone(),
             };
             text += &serde_json::to_string(&line).expect("json");

@@ -125,6 +125,34 @@ pub struct Latency {
     pub samples: usize,
 }
 
+/// The gap counts as re-closed after a restart once the true distance is
+/// back within this of the goal, metres.
+pub const RECLOSE_TOLERANCE_M: f64 = 0.15;
+
+/// One stop of the target: how close the robot came before it walked on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StopScore {
+    /// Scenario time of the first frame with the target standing, seconds.
+    pub t_s: f64,
+    /// Smallest true robot-target distance from then until it walks again
+    /// (or the run ends), metres.
+    pub closest_m: f64,
+}
+
+/// One start of the target from standing: how long the robot took to
+/// close the gap that opened.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RestartScore {
+    /// Scenario time of the first frame with the target walking, seconds.
+    pub t_s: f64,
+    /// Largest true distance in this walk, metres.
+    pub widest_m: f64,
+    /// From the start until the distance was back within
+    /// [`RECLOSE_TOLERANCE_M`] of the goal after the gap opened past it
+    /// (0 when it never opened), seconds; `None`: never re-closed.
+    pub reclose_s: Option<f64>,
+}
+
 /// The numbers of `report.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -146,6 +174,21 @@ pub struct Report {
     pub follow_distance_mean_m: Option<f64>,
     /// RMS of (true distance - goal) while the target walks, metres.
     pub follow_distance_rmse_m: Option<f64>,
+    /// Mean |true distance - goal| while the target walks, metres.
+    pub follow_error_mean_m: Option<f64>,
+    /// 95th percentile of |true distance - goal| while the target walks, metres.
+    pub follow_error_p95_m: Option<f64>,
+    /// Every stop of the target, with the closest approach.
+    pub stops: Vec<StopScore>,
+    /// The smallest closest approach over the stops, metres.
+    pub closest_at_stop_m: Option<f64>,
+    /// Every start of the target from standing, with the time to re-close.
+    pub restarts: Vec<RestartScore>,
+    /// The longest re-close time, seconds (`None` without restarts or when
+    /// one never re-closed: see `restarts`).
+    pub reclose_max_s: Option<f64>,
+    /// Estimates received per second of scenario time.
+    pub estimate_rate_hz: f64,
     /// RMS of (estimated range - true range) over measured estimates that
     /// point at the target, metres.
     pub range_error_rmse_m: Option<f64>,
@@ -171,6 +214,62 @@ pub struct Report {
     pub latency_ms: Latency,
     /// Which parts were real.
     pub components: Vec<String>,
+}
+
+/// The target's stops and starts, scored on the true distance.
+fn stops_and_restarts(log: &RunLog, goal_m: f64) -> (Vec<StopScore>, Vec<RestartScore>) {
+    let Some(target) = log.target() else {
+        return (Vec::new(), Vec::new());
+    };
+    // (t, walking, distance) of the target in every frame.
+    let track: Vec<(f64, bool, f64)> = log
+        .frames
+        .iter()
+        .filter_map(|f| {
+            f.people
+                .iter()
+                .find(|p| p.person == target)
+                .map(|p| (f.t_s, p.walking, p.distance_m))
+        })
+        .collect();
+    // Bouts of one state: (first index, end index exclusive, walking).
+    let mut bouts: Vec<(usize, usize, bool)> = Vec::new();
+    for (i, (_, walking, _)) in track.iter().enumerate() {
+        match bouts.last_mut() {
+            Some((_, end, state)) if *state == *walking => *end = i + 1,
+            _ => bouts.push((i, i + 1, *walking)),
+        }
+    }
+    let mut stops = Vec::new();
+    let mut restarts = Vec::new();
+    for (n, &(start, end, walking)) in bouts.iter().enumerate() {
+        let span = &track[start..end];
+        if !walking && n > 0 {
+            stops.push(StopScore {
+                t_s: track[start].0,
+                closest_m: span.iter().map(|p| p.2).fold(f64::INFINITY, f64::min),
+            });
+        }
+        if walking && n > 0 {
+            let opened = goal_m + RECLOSE_TOLERANCE_M;
+            // The re-close may come after the walk ends (the robot catches
+            // up once the person stops): look to the end of the run.
+            let rest = &track[start..];
+            let reclose_s = match span.iter().position(|p| p.2 > opened) {
+                None => Some(0.0),
+                Some(j) => rest[j..]
+                    .iter()
+                    .find(|p| p.2 <= opened)
+                    .map(|p| p.0 - track[start].0),
+            };
+            restarts.push(RestartScore {
+                t_s: track[start].0,
+                widest_m: span.iter().map(|p| p.2).fold(0.0, f64::max),
+                reclose_s,
+            });
+        }
+    }
+    (stops, restarts)
 }
 
 /// Who a measured estimate points at: the person nearest its floor point,
@@ -320,7 +419,27 @@ impl Report {
             (Some(a), Some(b)) => b.t_s - a.t_s + period,
             _ => 0.0,
         };
+        let (stops, restarts) = stops_and_restarts(log, goal_m);
+        let walking_errors: Vec<f64> = walking.iter().map(|d| (d - goal_m).abs()).collect();
         Report {
+            follow_error_mean_m: mean(walking_errors.iter().copied()),
+            follow_error_p95_m: quantile(&walking_errors, 0.95),
+            closest_at_stop_m: stops.iter().map(|s| s.closest_m).min_by(f64::total_cmp),
+            reclose_max_s: if restarts.iter().any(|r| r.reclose_s.is_none()) {
+                None
+            } else {
+                restarts
+                    .iter()
+                    .filter_map(|r| r.reclose_s)
+                    .max_by(f64::total_cmp)
+            },
+            stops,
+            restarts,
+            estimate_rate_hz: if duration_s > 0.0 {
+                log.estimates.len() as f64 / duration_s
+            } else {
+                0.0
+            },
             scenario: log.scenario.clone(),
             duration_s,
             frames: log.frames.len(),
@@ -377,6 +496,38 @@ impl Report {
 
     /// A few lines for a terminal.
     pub fn summary(&self) -> String {
+        let m = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.2} m"));
+        let stops: Vec<String> = self
+            .stops
+            .iter()
+            .map(|s| format!("{:.1} s: {:.2} m", s.t_s, s.closest_m))
+            .collect();
+        let restarts: Vec<String> = self
+            .restarts
+            .iter()
+            .map(|r| {
+                let reclose = r
+                    .reclose_s
+                    .map_or_else(|| "never".to_string(), |v| format!("{v:.1} s"));
+                format!(
+                    "{:.1} s: widest {:.2} m, re-closed {reclose}",
+                    r.t_s, r.widest_m
+                )
+            })
+            .collect();
+        let walking = format!(
+            "\nwalking |distance - goal|: mean {}, p95 {}; closest at each stop [{}]; restarts [{}]; \
+             estimates {:.1} per second",
+            m(self.follow_error_mean_m),
+            m(self.follow_error_p95_m),
+            stops.join(", "),
+            restarts.join(", "),
+            self.estimate_rate_hz,
+        );
+        self.summary_head() + &walking
+    }
+
+    fn summary_head(&self) -> String {
         let m = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.2} m"));
         format!(
             "scenario {}: {:.1} s, {} frames, {} estimates ({:.0} % of frames processed), \
@@ -530,6 +681,43 @@ pub(crate) mod tests {
         );
         assert!(r.latency_ms.p95 > 108.0 && r.latency_ms.p95 <= 109.0);
         assert!(r.summary().contains("synthetic"));
+    }
+
+    #[test]
+    fn stops_and_restarts_are_scored() {
+        let mut log = synthetic_log();
+        // One stop at 10 s; the robot is 2.2 m behind from then on.
+        let r = Report::from_log(&log);
+        assert_eq!(r.stops.len(), 1);
+        assert!((r.stops[0].t_s - 10.0).abs() < 1e-9, "{:?}", r.stops);
+        assert!((r.stops[0].closest_m - 2.2).abs() < 1e-9, "{:?}", r.stops);
+        assert_eq!(r.closest_at_stop_m, Some(r.stops[0].closest_m));
+        assert!(r.restarts.is_empty());
+        assert!((r.estimate_rate_hz - 10.0).abs() < 1e-9);
+        let p95 = r.follow_error_p95_m.expect("walking");
+        assert!((0.19..=0.2 + 1e-9).contains(&p95), "{p95}");
+        // The target walks on at 12 s (5 frames at 2.5 m, then 2.0 m).
+        for (i, f) in log.frames.iter_mut().enumerate().skip(120) {
+            f.people[0].walking = true;
+            f.people[0].distance_m = if i < 125 { 2.5 } else { 2.0 };
+        }
+        let r = Report::from_log(&log);
+        assert_eq!(r.restarts.len(), 1);
+        let restart = r.restarts[0];
+        assert!((restart.t_s - 12.0).abs() < 1e-9, "{restart:?}");
+        assert!((restart.widest_m - 2.5).abs() < 1e-9, "{restart:?}");
+        assert!(
+            (restart.reclose_s.expect("re-closed") - 0.5).abs() < 1e-9,
+            "{restart:?}"
+        );
+        assert!(r.summary().contains("re-closed 0.5 s"), "{}", r.summary());
+        // A gap that never closes.
+        for f in log.frames.iter_mut().skip(125) {
+            f.people[0].distance_m = 3.0;
+        }
+        let r = Report::from_log(&log);
+        assert_eq!(r.restarts[0].reclose_s, None);
+        assert_eq!(r.reclose_max_s, None);
     }
 
     #[test]

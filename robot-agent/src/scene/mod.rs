@@ -26,7 +26,10 @@ pub use appearance::{builtin_appearance, default_asset_dirs, Appearance, Appeara
 pub use geometry::{Eye, ImageRect, RobotPose};
 pub use render::{composite_pair, Backdrop, PersonTruth, PlacedPerson, RenderedPair, SceneView};
 pub use scenario::{PersonRole, Scenario};
-pub use source::{FixedPose, LockStepGate, Pacing, PoseProvider, SimStereoSource, TruthLog};
+pub use source::{
+    FixedPose, LockStepGate, MeasuredLatency, Pacing, PoseProvider, SimStereoSource, TruthLog,
+    VirtualLatency,
+};
 pub use world::{PersonState, World};
 
 /// A failure to load or render the simulated world.

@@ -19,6 +19,15 @@
 //! That makes the whole closed loop independent of how long perception
 //! takes.
 //!
+//! A [`VirtualLatency`] puts the perception latency back in, in virtual
+//! time: the frame is rendered (and stamped) at its slot, then the clock
+//! runs on for the latency (the robot drives on its last command, the
+//! people walk), and only then is it paused again and the frame handed on,
+//! so its estimate reaches the controller exactly that late, as on a real
+//! robot. A frame whose slot has passed meanwhile (a latency longer than
+//! the frame period) is skipped, as a busy server skips to the newest
+//! frame.
+//!
 //! Every rendered frame's truth goes to a [`TruthLog`], keyed by its
 //! capture time (what the server echoes in `TargetEstimate::capture_ns`),
 //! for the run report.
@@ -164,11 +173,72 @@ impl LockStepGate {
         capture_ns
     }
 
+    /// Lets virtual time run on for `latency` after the frame paused for at
+    /// `capture_elapsed`, then pauses it again for the same frame (whose
+    /// answer still resumes it).
+    fn run_latency(&self, clock: &SimClock, capture_elapsed: Duration, latency: Duration) {
+        if latency.is_zero() {
+            return;
+        }
+        clock.resume();
+        clock.sleep_until_elapsed(capture_elapsed + latency);
+        let _state = self.lock();
+        clock.pause();
+    }
+
     /// Lets the clock run after a frame that got no answer in time.
     fn give_up_on_frame(&self, clock: &SimClock) {
         let mut state = self.lock();
         clock.resume();
         state.paused_for = None;
+    }
+}
+
+/// The server's per-pair time, as measured in this run (the newest
+/// `TargetEstimate.timings.total_ms`); clones share it.
+#[derive(Debug, Clone, Default)]
+pub struct MeasuredLatency(Arc<Mutex<Option<Duration>>>);
+
+impl MeasuredLatency {
+    /// A new measurement, milliseconds (non-finite or negative ones are ignored).
+    pub fn record_ms(&self, total_ms: f64) {
+        if total_ms.is_finite() && total_ms >= 0.0 {
+            *self.0.lock().unwrap_or_else(|p| p.into_inner()) = Some(Duration::from_secs_f64(
+                total_ms.min(MAX_VIRTUAL_LATENCY_MS) / 1e3,
+            ));
+        }
+    }
+
+    /// The newest measurement.
+    pub fn latest(&self) -> Option<Duration> {
+        *self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// Longest virtual latency, milliseconds (longer than any estimate the
+/// controller accepts).
+pub const MAX_VIRTUAL_LATENCY_MS: f64 = 5000.0;
+
+/// The perception latency a lock-step run puts in, in virtual time.
+#[derive(Debug, Clone, Default)]
+pub enum VirtualLatency {
+    /// None: the estimate acts at its capture time (the old lock-step).
+    #[default]
+    Zero,
+    /// A fixed latency.
+    Fixed(Duration),
+    /// The server's newest measured per-pair time (zero until the first).
+    Measured(MeasuredLatency),
+}
+
+impl VirtualLatency {
+    /// The latency for the next frame.
+    pub fn current(&self) -> Duration {
+        match self {
+            VirtualLatency::Zero => Duration::ZERO,
+            VirtualLatency::Fixed(d) => *d,
+            VirtualLatency::Measured(m) => m.latest().unwrap_or(Duration::ZERO),
+        }
     }
 }
 
@@ -234,7 +304,10 @@ pub struct SimStereoSource {
     /// frame about to be rendered.
     virtual_origin: Option<Duration>,
     virtual_capture_ns: Option<u64>,
+    /// Virtual time of the frame about to be rendered.
+    virtual_capture_elapsed: Option<Duration>,
     extra_pause: Duration,
+    latency: VirtualLatency,
 }
 
 impl std::fmt::Debug for SimStereoSource {
@@ -261,8 +334,17 @@ impl SimStereoSource {
             truth_file: None,
             virtual_origin: None,
             virtual_capture_ns: None,
+            virtual_capture_elapsed: None,
             extra_pause: Duration::ZERO,
+            latency: VirtualLatency::Zero,
         }
+    }
+
+    /// Lock-step on a clock: each frame reaches the server `latency` of
+    /// virtual time after its capture (module docs).
+    pub fn with_virtual_latency(mut self, latency: VirtualLatency) -> Self {
+        self.latency = latency;
+        self
     }
 
     /// Lock-step on a clock: after pausing for each frame, waits this much
@@ -314,17 +396,23 @@ impl SimStereoSource {
                             .unwrap_or_else(|p| p.into_inner()) += 1;
                     }
                 }
-                let frame = self.next_frame;
+                let mut frame = self.next_frame;
                 if let Some(clock) = gate.clock() {
                     if !answered {
                         gate.give_up_on_frame(clock);
                     }
+                    let origin = *self.virtual_origin.get_or_insert_with(|| clock.elapsed());
+                    // A latency longer than a period: the slots that passed
+                    // meanwhile are skipped (the server takes the newest).
+                    frame = frame.max(first_slot_from(
+                        clock.elapsed().saturating_sub(origin),
+                        period_s,
+                    ));
                     if frame < self.world.scenario().frame_count() {
-                        let origin = *self.virtual_origin.get_or_insert_with(|| clock.elapsed());
-                        clock.sleep_until_elapsed(
-                            origin + Duration::from_secs_f64(frame as f64 * period_s),
-                        );
+                        let slot = origin + Duration::from_secs_f64(frame as f64 * period_s);
+                        clock.sleep_until_elapsed(slot);
                         self.virtual_capture_ns = Some(gate.pause_for_frame(clock));
+                        self.virtual_capture_elapsed = Some(slot);
                         if !self.extra_pause.is_zero() {
                             std::thread::sleep(self.extra_pause);
                         }
@@ -352,6 +440,13 @@ impl StereoSource for SimStereoSource {
             })?;
         let wall_ns = unix_time_ns();
         let left_capture_ns = self.virtual_capture_ns.take().unwrap_or(wall_ns);
+        let capture_elapsed = self.virtual_capture_elapsed.take();
+        let virtual_latency = match (&self.pacing, capture_elapsed) {
+            (Pacing::LockStep(gate), Some(_)) if gate.clock().is_some() => {
+                Some(self.latency.current())
+            }
+            _ => None,
+        };
         let skew_ns = (self.world.scenario().camera.right_skew_s * 1e9) as i64;
         let right_capture_ns = left_capture_ns.saturating_add_signed(skew_ns);
         let record = frame_record(&self.world, frame, t_s, robot, &pair.truth);
@@ -359,6 +454,7 @@ impl StereoSource for SimStereoSource {
             let line = TruthLine {
                 capture_ns: left_capture_ns,
                 wall_ns: Some(wall_ns),
+                virtual_latency_ms: virtual_latency.map(|d| d.as_secs_f64() * 1e3),
                 frame: record.clone(),
             };
             let written = serde_json::to_string(&line)
@@ -374,6 +470,12 @@ impl StereoSource for SimStereoSource {
         self.truth.push(left_capture_ns, record);
         self.next_frame = frame + 1;
         self.last_capture_ns = Some(left_capture_ns);
+        // The frame goes out only after its latency has passed in virtual time.
+        if let (Pacing::LockStep(gate), Some(latency)) = (&self.pacing, virtual_latency) {
+            if let (Some(clock), Some(at)) = (gate.clock(), capture_elapsed) {
+                gate.run_latency(clock, at, latency);
+            }
+        }
         Ok(CapturedPair {
             left: pair.left,
             right: pair.right,
@@ -394,6 +496,16 @@ impl StereoSource for SimStereoSource {
         // It paces itself in both modes.
         true
     }
+}
+
+/// The first frame slot at or after `elapsed` (frame `n` is due at `n *
+/// period_s`); a hair of rounding does not skip a slot.
+fn first_slot_from(elapsed: Duration, period_s: f64) -> u64 {
+    if period_s.is_nan() || period_s <= 0.0 {
+        return 0;
+    }
+    let k = elapsed.as_secs_f64() / period_s;
+    (k - 1e-6).ceil().max(0.0) as u64
 }
 
 /// The report's record of one rendered frame.
@@ -474,6 +586,65 @@ mod tests {
         gate.give_up_on_frame(&clock);
         assert!(!clock.is_paused());
         assert_eq!(clock.pauses(), 2);
+    }
+
+    #[test]
+    fn a_virtual_latency_runs_the_clock_on_then_pauses_for_the_same_frame() {
+        let clock = SimClock::new();
+        let gate = LockStepGate::new(Duration::from_millis(20)).with_clock(clock.clone());
+        let capture_elapsed = clock.elapsed();
+        let capture = gate.pause_for_frame(&clock);
+        gate.run_latency(&clock, capture_elapsed, Duration::from_millis(30));
+        assert!(clock.is_paused(), "paused again after the latency");
+        let ran_ms = clock
+            .elapsed()
+            .saturating_sub(capture_elapsed)
+            .as_secs_f64()
+            * 1e3;
+        assert!(
+            (30.0..36.0).contains(&ran_ms),
+            "{ran_ms} ms of virtual time"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+        assert!(
+            clock.now_ns() - capture < 36_000_000,
+            "time moved while paused"
+        );
+        // The frame's own answer resumes it.
+        gate.answered(capture);
+        assert!(!clock.is_paused());
+    }
+
+    #[test]
+    fn slots_skipped_by_a_long_latency_are_the_ones_passed() {
+        let ms = Duration::from_millis;
+        assert_eq!(first_slot_from(ms(0), 0.2), 0);
+        assert_eq!(first_slot_from(ms(200), 0.2), 1);
+        assert_eq!(first_slot_from(ms(201), 0.2), 2);
+        assert_eq!(first_slot_from(ms(350), 0.2), 2);
+        assert_eq!(first_slot_from(ms(350), 0.0), 0);
+    }
+
+    #[test]
+    fn the_measured_latency_is_the_newest_sane_one() {
+        let m = MeasuredLatency::default();
+        assert_eq!(
+            VirtualLatency::Measured(m.clone()).current(),
+            Duration::ZERO
+        );
+        m.record_ms(120.0);
+        m.record_ms(f64::NAN);
+        m.record_ms(-3.0);
+        assert_eq!(m.latest(), Some(Duration::from_millis(120)));
+        m.record_ms(1e9);
+        assert_eq!(
+            VirtualLatency::Measured(m).current(),
+            Duration::from_secs(5)
+        );
+        assert_eq!(
+            VirtualLatency::Fixed(Duration::from_millis(150)).current(),
+            Duration::from_millis(150)
+        );
     }
 
     #[test]

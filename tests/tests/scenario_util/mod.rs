@@ -35,6 +35,12 @@ pub const LOCK_STEP_RATE_HZ: f64 = 5.0;
 /// Wall seconds a lock-step frame may wait for its estimate.
 pub const LOCK_STEP_TIMEOUT_S: f64 = 10.0;
 
+/// Virtual perception latency of the lock-step runs, milliseconds: the
+/// issue's real-time goal for capture to command (a fixed value, so a run
+/// does not depend on how fast this machine's server is; `scene run`'s
+/// default is the server's measured time).
+pub const LOCK_STEP_LATENCY_MS: f64 = 150.0;
+
 /// Kills the child when dropped (a failed assertion must not leak servers).
 pub struct Process(pub Child);
 
@@ -85,6 +91,8 @@ pub struct RunOptions {
     pub kill_after: Option<Duration>,
     /// A suffix for the run folder (two runs of one scenario in one test).
     pub tag: &'static str,
+    /// Lock-step: `--virtual-latency-ms` (`None`: the server's measured time).
+    pub virtual_latency_ms: Option<f64>,
 }
 
 impl RunOptions {
@@ -98,6 +106,7 @@ impl RunOptions {
             serial_noise: None,
             kill_after: None,
             tag: "",
+            virtual_latency_ms: Some(LOCK_STEP_LATENCY_MS),
         }
     }
 
@@ -350,6 +359,11 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
             .arg(options.lock_step_timeout_s.to_string())
             .arg("--frame-rate-hz")
             .arg(LOCK_STEP_RATE_HZ.to_string());
+        command.arg("--virtual-latency-ms").arg(
+            options
+                .virtual_latency_ms
+                .map_or_else(|| "measured".to_string(), |ms| ms.to_string()),
+        );
         if options.extra_pause_ms > 0 {
             command
                 .arg("--extra-pause-ms")
@@ -423,6 +437,32 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
         agent_log,
         wall_s,
     })
+}
+
+/// The bounds while the target walks and at each of its stops:
+/// follow rmse within `rmse_max_m`, never closer than 1.6 m after a stop,
+/// and the final distance within 0.15 m of 2 m (on top of
+/// [`assert_ends_behind_the_stopped_target`]).
+pub fn assert_follows_while_walking(name: &str, report: &Report, rmse_max_m: f64) {
+    assert_ends_behind_the_stopped_target(name, report);
+    let rmse = report.follow_distance_rmse_m.expect("walking frames");
+    assert!(
+        rmse <= rmse_max_m,
+        "{name}: follow rmse while walking {rmse:.3} m, bound {rmse_max_m} m\n{}",
+        report.summary()
+    );
+    let closest = report.closest_at_stop_m.expect("the target stops");
+    assert!(
+        closest >= 1.6,
+        "{name}: came within {closest:.2} m of the target after a stop\n{}",
+        report.summary()
+    );
+    let final_m = report.final_distance_m.expect("frames");
+    assert!(
+        (final_m - 2.0).abs() <= 0.15,
+        "{name}: ends {final_m:.2} m from the stopped target, not 2 +- 0.15 m\n{}",
+        report.summary()
+    );
 }
 
 /// The bounds on every follow run.

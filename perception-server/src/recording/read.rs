@@ -1,9 +1,17 @@
 //! Reading a recording back (the conventions are in [`super`]): every
 //! message in file order, with our messages decoded and each stereo frame
 //! rebuilt from its view and its two images.
+//!
+//! The file is streamed, never read whole: messages come record by record
+//! (chunk by chunk) from `mcap::io::MessageReader`, and the attachments are
+//! found through the summary's index at the end of the file. Memory is
+//! bounded by the largest record ([`MAX_RECORD_BYTES`]) and the frames still
+//! waiting for their images (one per stereo topic), not by the file.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::io::{BufReader, Cursor, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use base64::Engine as _;
 use serde::Deserialize;
@@ -14,11 +22,29 @@ use sf_shared::wire::{
 use super::schema::{message_schema_name, COMPRESSED_IMAGE, TEMPLATE_MEDIA_TYPE};
 use super::{RecordingError, REPLAY_CHUNK};
 
-/// A whole recording in memory.
-#[derive(Debug)]
+/// Largest record (a chunk, or an attachment) read into memory; a larger
+/// one is an error (a hostile length field must not allocate gigabytes).
+pub const MAX_RECORD_BYTES: usize = 64 * 1024 * 1024;
+
+/// Most stereo topics with a frame waiting for its images at once; past
+/// it the oldest waiting frame is dropped (counted as incomplete).
+pub const MAX_PENDING_FRAMES: usize = 64;
+
+/// A recording: a file streamed from disk at each read, or bytes (tests).
+#[derive(Debug, Clone)]
 pub struct Recording {
-    bytes: Vec<u8>,
+    source: Source,
 }
+
+#[derive(Debug, Clone)]
+enum Source {
+    File(PathBuf),
+    Bytes(Arc<[u8]>),
+}
+
+/// Anything a recording is read from.
+trait ReadSeek: Read + Seek + Send {}
+impl<T: Read + Seek + Send> ReadSeek for T {}
 
 /// A target estimate as recorded (JSON has no NaN: `None` where it was not finite).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -102,6 +128,9 @@ pub enum Decoded {
 #[derive(Debug, Deserialize)]
 struct FrameView {
     robot_id: String,
+    /// Absent in recordings made before schema v2.
+    #[serde(default)]
+    run_id: u64,
     sequence: u64,
     left_capture_ns: u64,
     right_capture_ns: u64,
@@ -128,9 +157,6 @@ struct ImageView {
 struct StatusView {
     robot_id: String,
     stamp_ns: u64,
-    /// Absent in recordings made before schema v2.
-    #[serde(default)]
-    run_id: u64,
     commanded: TwistView,
 }
 
@@ -174,6 +200,7 @@ impl PendingFrame {
         let view = &self.view;
         Some(StereoFrame {
             robot_id: view.robot_id.clone(),
+            run_id: view.run_id,
             sequence: view.sequence,
             left_capture_ns: view.left_capture_ns,
             right_capture_ns: view.right_capture_ns,
@@ -190,40 +217,59 @@ impl PendingFrame {
 }
 
 impl Recording {
-    /// Reads `path` whole.
+    /// A recording file, streamed at each read; refuses what does not
+    /// start as MCAP.
     pub fn open(path: &Path) -> Result<Self, RecordingError> {
-        let bytes = std::fs::read(path).map_err(|cause| RecordingError::Io {
-            path: path.to_path_buf(),
-            cause,
-        })?;
-        Self::from_bytes(bytes)
+        let recording = Self {
+            source: Source::File(path.to_path_buf()),
+        };
+        recording.check_magic()?;
+        Ok(recording)
     }
 
     /// A recording from its bytes; refuses what does not start as MCAP.
-            run_id: view.run_id,
     pub fn from_bytes(bytes: Vec<u8>) -> Result<Self, RecordingError> {
+        let recording = Self {
+            source: Source::Bytes(bytes.into()),
+        };
+        recording.check_magic()?;
+        Ok(recording)
+    }
+
+    fn reader(&self) -> Result<Box<dyn ReadSeek>, RecordingError> {
+        Ok(match &self.source {
+            Source::File(path) => {
+                let file = std::fs::File::open(path).map_err(|cause| RecordingError::Io {
+                    path: path.clone(),
+                    cause,
+                })?;
+                Box::new(BufReader::with_capacity(1 << 20, file))
+            }
+            Source::Bytes(bytes) => Box::new(Cursor::new(bytes.clone())),
+        })
+    }
+
+    fn check_magic(&self) -> Result<(), RecordingError> {
         // The reader only notices a wrong start when it is iterated.
-        if !bytes.starts_with(mcap::MAGIC) {
+        let mut start = [0u8; 8];
+        let read = self.reader()?.read_exact(&mut start);
+        if read.is_err() || start.as_slice() != mcap::MAGIC {
             return Err(RecordingError::Mcap {
                 context: "the first 8 bytes".into(),
                 cause: mcap::McapError::BadMagic,
             });
         }
-        mcap::MessageStream::new(&bytes).map_err(RecordingError::mcap("reading the header"))?;
-        Ok(Self { bytes })
+        Ok(())
     }
 
-    /// The file's bytes.
-    pub fn bytes(&self) -> &[u8] {
-        &self.bytes
-    }
-
-    /// Every message in file order. A damaged file yields its readable
-    /// messages, then one error naming where it broke; then the iterator ends.
-    pub fn entries(&self) -> Result<Entries<'_>, RecordingError> {
+    /// Every message in file order, streamed. A damaged file yields its
+    /// readable messages, then one error naming where it broke; then the
+    /// iterator ends.
+    pub fn entries(&self) -> Result<Entries, RecordingError> {
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_record_length_limit(MAX_RECORD_BYTES);
         Ok(Entries {
-            stream: mcap::MessageStream::new(&self.bytes)
-                .map_err(RecordingError::mcap("reading the header"))?,
+            stream: mcap::io::MessageReader::new_with_options(self.reader()?, options),
             pending: HashMap::new(),
             index: 0,
             failed: false,
@@ -231,10 +277,14 @@ impl Recording {
         })
     }
 
-    /// Attachments named `template/<robot>.json`: robot and JSON text. A file
-    /// without a summary (cut short) has none that can be found.
+    /// Attachments named `template/<robot>.json`: robot and JSON text,
+    /// found through the summary's index. A file without a summary (cut
+    /// short) has none that can be found.
     pub fn templates(&self) -> Vec<(String, String)> {
-        let Ok(Some(summary)) = mcap::Summary::read(&self.bytes) else {
+        let Ok(mut reader) = self.reader() else {
+            return Vec::new();
+        };
+        let Some(summary) = read_summary(&mut reader) else {
             return Vec::new();
         };
         summary
@@ -247,23 +297,68 @@ impl Recording {
                     .strip_prefix("template/")?
                     .strip_suffix(".json")?
                     .to_string();
-                let attachment = mcap::read::attachment(&self.bytes, index).ok()?;
-                Some((robot, String::from_utf8(attachment.data.into_owned()).ok()?))
+                let data = read_attachment(&mut reader, index)?;
+                Some((robot, String::from_utf8(data).ok()?))
             })
             .collect()
     }
 }
 
+/// The summary section, read from the end of the file (seeks, no scan).
+fn read_summary(reader: &mut Box<dyn ReadSeek>) -> Option<mcap::Summary> {
+    use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+    let size = reader.seek(SeekFrom::End(0)).ok()?;
+    let mut summary = SummaryReader::new_with_options(
+        SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(MAX_RECORD_BYTES),
+    );
+    while let Some(event) = summary.next_event() {
+        match event.ok()? {
+            SummaryReadEvent::ReadRequest(need) => {
+                let read = reader.read(summary.insert(need)).ok()?;
+                summary.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let at = reader.seek(to).ok()?;
+                summary.notify_seeked(at);
+            }
+        }
+    }
+    summary.finish()
+}
+
+/// One attachment's data, read at its indexed place (at most
+/// [`MAX_RECORD_BYTES`]).
+fn read_attachment(
+    reader: &mut Box<dyn ReadSeek>,
+    index: &mcap::records::AttachmentIndex,
+) -> Option<Vec<u8>> {
+    let length = usize::try_from(index.length).ok()?;
+    if length > MAX_RECORD_BYTES {
+        return None;
+    }
+    reader.seek(SeekFrom::Start(index.offset)).ok()?;
+    let mut record = vec![0u8; length];
+    reader.read_exact(&mut record).ok()?;
+    let local = mcap::records::AttachmentIndex {
+        offset: 0,
+        ..index.clone()
+    };
+    let attachment = mcap::read::attachment(&record, &local).ok()?;
+    Some(attachment.data.into_owned())
+}
+
 /// The iterator of [`Recording::entries`].
-pub struct Entries<'a> {
-    stream: mcap::MessageStream<'a>,
+pub struct Entries {
+    stream: mcap::io::MessageReader<Box<dyn ReadSeek>>,
     pending: HashMap<String, PendingFrame>,
     index: u64,
     failed: bool,
     dropped_frames: u64,
 }
 
-impl std::fmt::Debug for Entries<'_> {
+impl std::fmt::Debug for Entries {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Entries")
             .field("index", &self.index)
@@ -271,7 +366,7 @@ impl std::fmt::Debug for Entries<'_> {
     }
 }
 
-impl Entries<'_> {
+impl Entries {
     /// Frames whose view was read but whose images never (all) came.
     pub fn dropped_frames(&self) -> u64 {
         self.dropped_frames + self.pending.len() as u64
@@ -302,6 +397,14 @@ impl Entries<'_> {
             };
             if self.pending.insert(topic.to_string(), pending).is_some() {
                 self.dropped_frames += 1;
+            }
+            if self.pending.len() > MAX_PENDING_FRAMES {
+                // A file with a frame view on every topic it can name:
+                // memory stays bounded; the dropped frame counts.
+                if let Some(any) = self.pending.keys().next().cloned() {
+                    self.pending.remove(&any);
+                    self.dropped_frames += 1;
+                }
             }
             return Ok(Decoded::Other);
         }
@@ -366,7 +469,7 @@ impl Entries<'_> {
     }
 }
 
-impl Iterator for Entries<'_> {
+impl Iterator for Entries {
     type Item = Result<Entry, RecordingError>;
 
     fn next(&mut self) -> Option<Self::Item> {
@@ -408,6 +511,7 @@ mod tests {
     fn frame(sequence: u64, images: StereoImages) -> StereoFrame {
         StereoFrame {
             robot_id: "r1".into(),
+            run_id: 1,
             sequence,
             left_capture_ns: 1_700_000_000_123_000_000 + sequence,
             right_capture_ns: 1_700_000_000_123_400_000 + sequence,
@@ -435,6 +539,7 @@ mod tests {
     fn estimate(range_m: f64) -> TargetEstimate {
         TargetEstimate {
             robot_id: "r1".into(),
+            run_id: 1,
             frame_sequence: 1,
             capture_ns: 42,
             state: TrackState::Tracking,
@@ -460,6 +565,7 @@ mod tests {
             AnyMessage::StereoFrame(frame(3, StereoImages::Left(vec![0xFF, 0xD8, 7]))),
             AnyMessage::RobotStatus(RobotStatus {
                 robot_id: "r1".into(),
+                run_id: 1,
                 stamp_ns: 77,
                 pose: Pose2D::default(),
                 velocity: Twist2D::default(),
@@ -475,6 +581,7 @@ mod tests {
                 hardware_estop: false,
                 link_up: true,
                 controller: ControllerState::Idle,
+                stop_reason: None,
             }),
             AnyMessage::Command(Command {
                 robot_id: "r1".into(),
@@ -511,7 +618,6 @@ mod tests {
         let mut frames = Vec::new();
         let mut estimates = Vec::new();
         let mut statuses = Vec::new();
-            run_id: 1,
         let mut commands = Vec::new();
         for entry in recording.entries().expect("entries") {
             match entry.expect("entry").decoded {
@@ -539,7 +645,6 @@ mod tests {
         assert_eq!(estimates[1].1.measured_range_m(), None);
         assert!(!estimates[1].0);
         assert!(estimates[2].0, "the replay topic marks replayed estimates");
-            run_id: 1,
         assert_eq!(statuses[0].commanded_m_per_s, Some(0.4));
         assert_eq!(
             commands[0].action,
@@ -565,7 +670,6 @@ mod tests {
         }
     }
 
-                run_id: 1,
     #[test]
     fn a_truncated_or_corrupted_file_gives_its_messages_then_an_error_never_a_panic() {
         let whole = recording();
@@ -581,7 +685,6 @@ mod tests {
                 assert!(err.to_string().contains("MCAP"), "{err}");
                 cut_errors += 1;
             }
-                stop_reason: None,
             let _ = recording.templates();
         }
         assert!(cut_errors > 10, "cuts must be reported ({cut_errors})");

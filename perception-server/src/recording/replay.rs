@@ -34,6 +34,43 @@ pub enum Speed {
     Recorded,
 }
 
+/// The longest wait between two pairs at recorded speed. A longer gap, or a
+/// log time that goes back, is a damaged log time (or a paused recorder):
+/// the pair is fed at once and the pace starts again from it, so a replay
+/// never waits on one bad stamp (`log_time_jumps`).
+pub const MAX_RECORDED_GAP: Duration = Duration::from_secs(2);
+
+/// When each pair is due at recorded speed (pure: the caller sleeps).
+#[derive(Debug, Default)]
+pub struct Pacer {
+    /// Wall time and log time the pace runs from.
+    anchor: Option<(Instant, u64)>,
+    last_log_ns: u64,
+    /// Log times that jumped back or by more than [`MAX_RECORDED_GAP`].
+    pub jumps: u64,
+}
+
+impl Pacer {
+    /// When the pair logged at `log_ns` is due; never later than
+    /// [`MAX_RECORDED_GAP`] after the previous pair was due.
+    pub fn due(&mut self, log_ns: u64, now: Instant) -> Instant {
+        let max_gap_ns = u64::try_from(MAX_RECORDED_GAP.as_nanos()).unwrap_or(u64::MAX);
+        if let Some((start, t0)) = self.anchor {
+            let last = self.last_log_ns;
+            if log_ns >= last && log_ns - last <= max_gap_ns {
+                self.last_log_ns = log_ns;
+                if let Some(due) = start.checked_add(Duration::from_nanos(log_ns - t0)) {
+                    return due;
+                }
+            }
+            self.jumps += 1;
+        }
+        self.anchor = Some((now, log_ns));
+        self.last_log_ns = log_ns;
+        now
+    }
+}
+
 /// Where a robot's template came from.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -72,6 +109,8 @@ pub struct ReplaySummary {
     pub pairs: u64,
     /// Frames whose images were missing.
     pub incomplete_frames: u64,
+    /// Log times not waited for at recorded speed ([`MAX_RECORDED_GAP`]).
+    pub log_time_jumps: u64,
     /// Speed asked for.
     pub speed: Speed,
     /// Wall time of the replay, seconds.
@@ -215,7 +254,7 @@ pub fn replay<W: Write + Seek>(
         ..PairerConfig::default()
     });
     let start = Instant::now();
-    let mut first_log_ns: Option<u64> = None;
+    let mut pacer = Pacer::default();
     let (mut messages, mut frames, mut pairs) = (0u64, 0u64, 0u64);
     let mut entries = input.entries()?;
     for entry in entries.by_ref() {
@@ -233,8 +272,7 @@ pub fn replay<W: Write + Seek>(
                     continue;
                 };
                 if options.speed == Speed::Recorded {
-                    let t0 = *first_log_ns.get_or_insert(log_ns);
-                    let due = start + Duration::from_nanos(log_ns.saturating_sub(t0));
+                    let due = pacer.due(log_ns, Instant::now());
                     std::thread::sleep(due.saturating_duration_since(Instant::now()));
                 }
                 pairs += 1;
@@ -264,6 +302,7 @@ pub fn replay<W: Write + Seek>(
         frames,
         pairs,
         incomplete_frames: entries.dropped_frames(),
+        log_time_jumps: pacer.jumps,
         speed: options.speed,
         wall_s,
         pairs_per_s: if wall_s > 0.0 {
@@ -314,4 +353,49 @@ fn process<W: Write + Seek>(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn a_damaged_log_time_is_not_waited_for() {
+        let mut pacer = Pacer::default();
+        let t = Instant::now();
+        let t0_ns = 1_700_000_000_000 * MS;
+        assert_eq!(pacer.due(t0_ns, t), t);
+        assert_eq!(
+            pacer.due(t0_ns + 100 * MS, t),
+            t + Duration::from_millis(100)
+        );
+        // A bit flip in a log time: years ahead. Fed at once, the pace
+        // starts again from it.
+        let later = t + Duration::from_millis(150);
+        assert_eq!(pacer.due(u64::MAX - 5, later), later);
+        // Back to the real stamps: a jump back, again fed at once.
+        let after = later + Duration::from_millis(10);
+        assert_eq!(pacer.due(t0_ns + 200 * MS, after), after);
+        assert_eq!(
+            pacer.due(t0_ns + 300 * MS, after),
+            after + Duration::from_millis(100)
+        );
+        assert_eq!(pacer.jumps, 2);
+    }
+
+    #[test]
+    fn no_wait_is_longer_than_the_gap_bound() {
+        let mut pacer = Pacer::default();
+        let t = Instant::now();
+        let stamps = [0, 10 * MS, 3_000 * MS, 3_010 * MS, 1, u64::MAX, 0];
+        let mut previous_due = t;
+        for (i, stamp) in stamps.into_iter().enumerate() {
+            let now = t + Duration::from_millis(i as u64);
+            let due = pacer.due(stamp, now);
+            assert!(due <= previous_due.max(now) + MAX_RECORDED_GAP, "stamp {i}");
+            previous_due = due;
+        }
+    }
 }

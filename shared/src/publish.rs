@@ -49,6 +49,14 @@ pub enum PublishError {
         /// zenoh's message.
         detail: String,
     },
+    /// The message does not encode (over the wire's size limit).
+    #[error("encoding for {key}: {cause}")]
+    Encode {
+        /// The key expression.
+        key: String,
+        /// Why.
+        cause: wire::WireError,
+    },
     /// zenoh refused a put (session closed, ...).
     #[error("publishing on {key}: {detail}")]
     Put {
@@ -271,7 +279,10 @@ impl<M: JsonView> StreamPublisher<M> {
 
     /// [`Self::put`] for threads outside an async runtime.
     pub fn put_blocking(&mut self, message: &M) -> Result<PutReport, PublishError> {
-        let bytes = wire::encode(message);
+        let bytes = wire::try_encode(message).map_err(|cause| PublishError::Encode {
+            key: self.key.clone(),
+            cause,
+        })?;
         let binary_bytes = bytes.len();
         self.binary
             .put(bytes)

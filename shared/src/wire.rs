@@ -162,6 +162,22 @@ pub enum WireError {
         /// The decoder's complaint.
         detail: String,
     },
+    /// A message to encode whose body exceeds what every decoder accepts.
+    #[error("{kind:?} body of {body_bytes} bytes exceeds the {MAX_BODY_BYTES}-byte limit")]
+    TooLarge {
+        /// The kind being encoded.
+        kind: MessageKind,
+        /// Its body's size.
+        body_bytes: usize,
+    },
+    /// The encoder refused the message.
+    #[error("{kind:?} does not encode: {detail}")]
+    Unencodable {
+        /// The kind being encoded.
+        kind: MessageKind,
+        /// The encoder's complaint.
+        detail: String,
+    },
 }
 
 /// A message that travels on the bus inside the envelope.
@@ -174,20 +190,40 @@ fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard().with_limit::<MAX_BODY_BYTES>()
 }
 
-/// Encodes a message with its envelope.
-pub fn encode<M: WireMessage>(message: &M) -> Vec<u8> {
+/// Encodes a message with its envelope; a body over [`MAX_BODY_BYTES`]
+/// (which no decoder would accept) is a typed error, never a panic.
+pub fn try_encode<M: WireMessage>(message: &M) -> Result<Vec<u8>, WireError> {
     let mut out = Vec::with_capacity(256);
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&SCHEMA_VERSION.to_le_bytes());
     out.push(M::KIND as u8);
-    // Writing into a Vec cannot fail, and every message type is plain data
-    // that serde-bincode can represent, so an error here is a programming bug
-    // caught by the round-trip tests; we still avoid a panic path.
-    if let Err(err) = bincode::serde::encode_into_std_write(message, &mut out, bincode_config()) {
-        debug_assert!(false, "encoding {:?} failed: {err}", M::KIND);
-        out.truncate(HEADER_LEN);
+    let kind = M::KIND;
+    bincode::serde::encode_into_std_write(message, &mut out, bincode_config()).map_err(|err| {
+        WireError::Unencodable {
+            kind,
+            detail: err.to_string(),
+        }
+    })?;
+    let body_bytes = out.len() - HEADER_LEN;
+    if body_bytes > MAX_BODY_BYTES {
+        return Err(WireError::TooLarge { kind, body_bytes });
     }
-    out
+    Ok(out)
+}
+
+/// [`try_encode`] for messages that are small by construction (commands,
+/// statuses, estimates, telemetry, test frames). A message that does not
+/// encode comes out as the bare envelope header, which every decoder
+/// refuses as truncated: a lost message, never a panic. Publishers of
+/// frames use [`try_encode`] and count the refusal.
+pub fn encode<M: WireMessage>(message: &M) -> Vec<u8> {
+    try_encode(message).unwrap_or_else(|_| {
+        let mut header = Vec::with_capacity(HEADER_LEN);
+        header.extend_from_slice(&MAGIC);
+        header.extend_from_slice(&SCHEMA_VERSION.to_le_bytes());
+        header.push(M::KIND as u8);
+        header
+    })
 }
 
 /// Reads and checks the envelope header, returning the kind and the body.
@@ -734,6 +770,35 @@ mod tests {
                 "cut at {cut}: {err}"
             );
         }
+    }
+
+    #[test]
+    fn a_message_over_16_mib_is_a_typed_error_not_a_panic() {
+        let mut big = frame();
+        big.images = StereoImages::Left(vec![7; MAX_BODY_BYTES + 1]);
+        let err = try_encode(&big).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                WireError::TooLarge {
+                    kind: MessageKind::StereoFrame,
+                    body_bytes
+                } if body_bytes > MAX_BODY_BYTES
+            ),
+            "{err}"
+        );
+        // The infallible form gives a payload every decoder refuses.
+        let bytes = encode(&big);
+        assert_eq!(bytes.len(), HEADER_LEN);
+        assert!(matches!(
+            decode::<StereoFrame>(&bytes),
+            Err(WireError::Truncated { .. })
+        ));
+        // Just under the limit still encodes and decodes.
+        let mut fits = frame();
+        fits.images = StereoImages::Left(vec![7; MAX_BODY_BYTES - 1024]);
+        let bytes = try_encode(&fits).expect("fits");
+        assert_eq!(decode::<StereoFrame>(&bytes).expect("decodes"), fits);
     }
 
     #[test]

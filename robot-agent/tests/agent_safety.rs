@@ -4,10 +4,15 @@
 
 mod agent_util;
 
+use std::io;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use agent_util::*;
-use sf_shared::wire::{CommandAction, ControllerState};
+use robot_agent::agent::{AgentError, WallStep};
+use robot_agent::pioneer::{LinkOpener, RobotLink};
+use sf_shared::wire::{CommandAction, ControllerState, StopReason};
 
 /// The robot's own deceleration in these tests (PioneerConfig SETA), m/s^2.
 const ROBOT_DECEL: f64 = 1.5;
@@ -80,12 +85,12 @@ async fn killing_the_perception_server_stops_the_robot_at_once() {
                 sequence += 1;
                 let e = sf_shared::wire::TargetEstimate {
                     robot_id: keys.robot_id().to_string(),
+                    run_id: 1,
                     frame_sequence: sequence,
                     capture_ns: sf_shared::unix_time_ns(),
                     state: sf_shared::wire::TrackState::Tracking,
                     range_m: 8.0 - p.x_m,
                     bearing_rad: 0.0,
-                    run_id: 1,
                     sigma_range_m: 0.05,
                     sigma_bearing_rad: 0.01,
                     similarity: 0.9,
@@ -299,4 +304,178 @@ async fn an_e_stop_sent_as_json_by_a_generic_tool_stops_the_robot() {
     assert_eq!(count("commands_json"), 2, "{summary:?}");
     assert_eq!(count("commands_undecodable"), 1, "{summary:?}");
     assert_eq!(count("commands_foreign"), 1, "{summary:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wall_clock_steps_of_5_s_forward_and_back_neither_freeze_nor_blind_the_controller() {
+    let wall = WallStep::new();
+    let extras = RigExtras {
+        wall: Some(wall.clone()),
+        ..RigExtras::default()
+    };
+    let rig = Rig::start_with("agent-clock-step", |_| {}, |_| None, extras).await;
+    // A person walking away keeps the robot driving.
+    let path: PersonPath = Arc::new(|t_s| (4.0 + 0.4 * t_s, 0.0));
+    let server = FakeServer::start(&rig, path, Duration::from_millis(150)).await;
+    follow_until_moving(&rig, 0.3).await;
+
+    // Forward: the estimates in flight look 5 s old and are refused; the
+    // ones stamped after the step are followed as before.
+    wall.step_by(5_000_000_000);
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let after_forward = rig.truth();
+    assert!(
+        speed_m_per_s(&after_forward) > 0.2,
+        "the robot stopped after the forward step: {after_forward:?}"
+    );
+    assert_eq!(
+        rig.last_status().map(|s| s.controller),
+        Some(ControllerState::Following)
+    );
+
+    // Back, and the server stalls at the same moment. Were control on the
+    // wall clock, the last estimate would look fresh for 5 s and the last
+    // command would stay frozen; on control time the robot stops.
+    server.pause();
+    wall.step_by(-5_000_000_000);
+    let stepped = Instant::now();
+    let speed = speed_m_per_s(&rig.truth());
+    rig.wait_truth(Duration::from_secs(6), |s| speed_m_per_s(s) == 0.0)
+        .await
+        .expect("the robot stops after the backward step");
+    let took_s = stepped.elapsed().as_secs_f64();
+    let bound_s = 0.5 + speed / ROBOT_DECEL + SLACK_S;
+    eprintln!("wall clock 5 s back at {speed:.2} m/s, server stalled: at rest after {took_s:.2} s (bound {bound_s:.2} s)");
+    assert!(took_s <= bound_s, "took {took_s:.2} s > {bound_s:.2} s");
+    let stop = rig
+        .wait_status(Duration::from_secs(2), |s| {
+            s.controller == ControllerState::SafetyStop
+        })
+        .await
+        .expect("a safety stop status");
+    assert!(
+        matches!(
+            stop.stop_reason,
+            Some(StopReason::ClockBackwards | StopReason::NoFreshEstimate)
+        ),
+        "{stop:?}"
+    );
+
+    // Estimates stamped after the step are followed again.
+    server.resume();
+    assert!(
+        rig.wait_truth(Duration::from_secs(10), |s| speed_m_per_s(s) > 0.1)
+            .await
+            .is_some(),
+        "no following after the step back: {:?}",
+        rig.last_status()
+    );
+    server.kill().await;
+    let summary = rig.stop().await;
+    let count = |name: &str| summary.counters.get(name).copied().unwrap_or(0);
+    assert_eq!(count("wall_clock_steps_forward"), 1, "{summary:?}");
+    assert_eq!(count("wall_clock_steps_back"), 1, "{summary:?}");
+}
+
+/// A serial link whose next read panics once `trigger` is set: a bug in the
+/// driver thread, injected.
+struct PanickingLink {
+    inner: Box<dyn RobotLink>,
+    trigger: Arc<AtomicBool>,
+}
+
+impl RobotLink for PanickingLink {
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+        // Once only: the driver's own shutdown while unwinding reads again.
+        if self.trigger.swap(false, Ordering::SeqCst) {
+            panic!("injected panic in the driver thread");
+        }
+        self.inner.read_timeout(buf, timeout)
+    }
+    fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.inner.write_all(bytes)
+    }
+    fn set_baud(&mut self, baud: u32) -> io::Result<()> {
+        self.inner.set_baud(baud)
+    }
+    fn clear_input(&mut self) -> io::Result<()> {
+        self.inner.clear_input()
+    }
+}
+
+struct PanickingOpener {
+    inner: Box<dyn LinkOpener>,
+    trigger: Arc<AtomicBool>,
+}
+
+impl LinkOpener for PanickingOpener {
+    fn open(&mut self, baud: u32) -> io::Result<Box<dyn RobotLink>> {
+        let inner = self.inner.open(baud)?;
+        Ok(Box::new(PanickingLink {
+            inner,
+            trigger: Arc::clone(&self.trigger),
+        }))
+    }
+    fn describe(&self) -> String {
+        self.inner.describe()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dead_driver_thread_ends_the_agent_and_takes_its_token_down() {
+    let trigger = Arc::new(AtomicBool::new(false));
+    let armed = Arc::clone(&trigger);
+    let extras = RigExtras {
+        wrap_link: Some(Box::new(move |inner| {
+            Box::new(PanickingOpener {
+                inner,
+                trigger: armed,
+            })
+        })),
+        ..RigExtras::default()
+    };
+    let mut rig = Rig::start_with("agent-dead-driver", |_| {}, |_| None, extras).await;
+    let alive = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let seen = Arc::clone(&alive);
+    let _tokens = rig
+        .operator
+        .liveliness()
+        .declare_subscriber(rig.keys.alive("robot-agent").expect("key"))
+        .history(true)
+        .callback(move |sample| {
+            if let Ok(mut v) = seen.lock() {
+                v.push(sample.kind());
+            }
+        })
+        .await
+        .expect("liveliness subscriber");
+    let token_is = |kind: zenoh::sample::SampleKind| {
+        alive
+            .lock()
+            .map(|v| v.last() == Some(&kind))
+            .unwrap_or(false)
+    };
+    let end = Instant::now() + Duration::from_secs(5);
+    while !token_is(zenoh::sample::SampleKind::Put) && Instant::now() < end {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(token_is(zenoh::sample::SampleKind::Put), "no agent token");
+
+    trigger.store(true, Ordering::SeqCst);
+    let ended = rig
+        .wait_agent_end(Duration::from_secs(10))
+        .await
+        .expect("the agent ends when its driver thread dies");
+    assert!(
+        matches!(ended, Err(AgentError::BaseDied(ref why)) if why.contains("injected panic")),
+        "{ended:?}"
+    );
+    let end = Instant::now() + Duration::from_secs(5);
+    while !token_is(zenoh::sample::SampleKind::Delete) && Instant::now() < end {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(
+        token_is(zenoh::sample::SampleKind::Delete),
+        "the agent's liveliness token outlived it"
+    );
 }

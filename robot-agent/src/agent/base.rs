@@ -19,6 +19,9 @@ pub struct BaseReport {
     pub sample_count: u64,
     /// The last connection error, for the log.
     pub last_error: Option<String>,
+    /// The driver itself is gone (its thread died): nothing will ever
+    /// reconnect, the agent must end.
+    pub dead: Option<String>,
 }
 
 /// A mobile base.
@@ -39,12 +42,13 @@ pub trait MobileBase: Send {
     ) -> RobotStatus;
 }
 
-/// Converts a driver status into controller feedback, stamped by `clock`.
+/// Converts a driver status into controller feedback, stamped in `clock`'s
+/// control time.
 pub fn feedback_of(status: &PioneerStatus, clock: &Clock) -> Option<BaseFeedback> {
     if !status.link_up {
         return None;
     }
-    let stamp_ns = status.last_sip_at.map(|at| clock.ns_of(at))?;
+    let stamp_ns = status.last_sip_at.map(|at| clock.control_ns_of(at))?;
     Some(BaseFeedback {
         stamp_ns,
         pose: Pose2D {
@@ -86,12 +90,14 @@ impl MobileBase for PioneerHandle {
     }
 
     fn report(&mut self, clock: &Clock) -> BaseReport {
+        let dead = self.driver_death();
         let status = self.status();
         BaseReport {
             link_up: status.link_up,
             feedback: feedback_of(&status, clock),
             sample_count: status.sips,
             last_error: status.last_error.clone(),
+            dead,
         }
     }
 
@@ -110,7 +116,6 @@ impl MobileBase for PioneerHandle {
 mod tests {
     use super::*;
     use crate::arcos::OdomPose;
-    use sf_shared::unix_time_ns;
     use std::time::Instant;
 
     #[test]
@@ -134,7 +139,7 @@ mod tests {
         assert!((fb.pose.theta_rad - (0.1 + std::f64::consts::TAU)).abs() < 1e-12);
         assert_eq!(fb.velocity.linear_m_per_s, 0.3);
         assert_eq!(fb.bumpers, 1);
-        assert!(fb.stamp_ns.abs_diff(unix_time_ns()) < 1_000_000_000);
+        assert!(fb.stamp_ns.abs_diff(Clock::Wall.control_ns()) < 1_000_000_000);
         status.link_up = false;
         assert!(feedback_of(&status, &Clock::Wall).is_none());
     }

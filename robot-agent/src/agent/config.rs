@@ -38,6 +38,11 @@ pub struct AgentSettings {
     pub server_liveliness_key: Option<String>,
     /// Power the motors when following starts (and off at an e-stop).
     pub manage_motors: bool,
+    /// A command whose `issued_ns` is further than this from the agent's
+    /// wall clock (either way) is refused, seconds: a delayed or replayed
+    /// StartFollowing or ClearEStop must not act. EStop and StopFollowing
+    /// always act (stopping is never stale).
+    pub max_command_age_s: f64,
 }
 
 impl Default for AgentSettings {
@@ -48,6 +53,7 @@ impl Default for AgentSettings {
             telemetry_period_s: 1.0,
             server_liveliness_key: None,
             manage_motors: true,
+            max_command_age_s: 10.0,
         }
     }
 }
@@ -60,6 +66,13 @@ impl Validate for AgentSettings {
             prefix,
             "telemetry_period_s",
             self.telemetry_period_s,
+            0.1,
+            3600.0,
+        )?;
+        check_range(
+            prefix,
+            "max_command_age_s",
+            self.max_command_age_s,
             0.1,
             3600.0,
         )?;

@@ -13,8 +13,14 @@
 //! logged and dropped. The base's own driver thread reconnects a lost serial
 //! link; until it is back the controller holds a safety stop.
 //!
-//! Time comes from a [`Clock`]: the wall clock on a robot, the simulation's
-//! virtual clock in lock-step simulation ([`run_agent_with`]).
+//! Time comes from a [`Clock`]: control runs on a monotonic clock, and wall
+//! stamps (frames, the estimates that echo them) come back into it through
+//! a measured offset ([`WallOffset`]); in lock-step simulation both are the
+//! simulation's virtual clock ([`run_agent_with`]).
+//!
+//! A dead base driver thread ends the loop with [`AgentError::BaseDied`]:
+//! the agent's liveliness token goes with it and the process exits non-zero,
+//! so systemd restarts it.
 
 pub mod base;
 pub mod clock;
@@ -22,6 +28,6 @@ pub mod config;
 pub mod run;
 
 pub use base::{BaseReport, MobileBase};
-pub use clock::Clock;
+pub use clock::{Clock, WallOffset, WallStep};
 pub use config::{AgentConfig, AgentSettings};
 pub use run::{run_agent, run_agent_with, AgentError, AgentOptions, AgentSummary};

@@ -6,7 +6,6 @@ use std::time::{Duration, Instant};
 
 use sf_shared::publish::{declare_alive, PublishError, StreamPublisher};
 use sf_shared::tap::{decode_command, CommandForm};
-use sf_shared::unix_time_ns;
 use sf_shared::wire::{
     self, Command, CommandAction, ControllerState, RobotStatus, TargetEstimate, Telemetry, Twist2D,
 };
@@ -14,7 +13,7 @@ use zenoh::handlers::RingChannel;
 use zenoh::sample::{Sample, SampleKind};
 
 use super::base::MobileBase;
-use super::clock::Clock;
+use super::clock::{Clock, WallOffset, WallStepSeen};
 use super::config::{AgentConfig, NODE_NAME};
 use crate::capture::stream::{FrameSink, Streamer, ZenohFrameSink};
 use crate::capture::{CaptureStats, StereoSource};
@@ -41,6 +40,11 @@ pub enum AgentError {
     /// The capture thread could not start.
     #[error("starting capture: {0}")]
     Capture(String),
+    /// The base's driver died while running (its thread panicked): the
+    /// agent stops, its liveliness token goes, and the process should exit
+    /// non-zero so that its supervisor restarts it.
+    #[error("the mobile base failed: {0}")]
+    BaseDied(String),
 }
 
 /// What the agent did, returned when it stops.
@@ -140,6 +144,10 @@ struct Loop<'a> {
     last_sample: u64,
     last_output: Option<ControlOutput>,
     clock: Clock,
+    /// Wall time over control time, to bring capture stamps into control time.
+    wall_offset: WallOffset,
+    /// Why the base's driver died, once it did.
+    base_death: Option<String>,
     follow_when_answered: bool,
 }
 
@@ -169,12 +177,36 @@ impl Loop<'_> {
             );
             return;
         }
-        self.apply_command(&command.action, &command.operator);
+        let wall_ns = self.clock.command_wall_ns();
+        if let Err(why) = command_fresh(
+            &command.action,
+            command.issued_ns,
+            wall_ns,
+            self.cfg.agent.max_command_age_s,
+        ) {
+            self.counters.bump("commands_stale");
+            tracing::warn!(
+                "{:?} from {:?}: refused: {why}",
+                command.action,
+                command.operator
+            );
+            return;
+        }
+        self.apply_command_at(&command.action, &command.operator, Some(command.issued_ns));
     }
 
     fn apply_command(&mut self, action: &CommandAction, operator: &str) -> bool {
-        let now = self.clock.now_ns();
-        let outcome = self.controller.on_command(action, now);
+        self.apply_command_at(action, operator, None)
+    }
+
+    fn apply_command_at(
+        &mut self,
+        action: &CommandAction,
+        operator: &str,
+        issued_ns: Option<u64>,
+    ) -> bool {
+        let now = self.clock.control_ns();
+        let outcome = self.controller.on_command_at(action, issued_ns, now);
         let applied = outcome == CommandOutcome::Applied;
         match &outcome {
             CommandOutcome::Applied => {
@@ -255,6 +287,15 @@ impl Loop<'_> {
             }
         }
         let capture_ns = estimate.capture_ns;
+        // The capture stamp is wall time (our own, echoed by the server):
+        // into control time through the measured offset.
+        let Some(capture_control_ns) = self.wall_offset.to_control(capture_ns) else {
+            return Some(capture_ns);
+        };
+        let estimate = TargetEstimate {
+            capture_ns: capture_control_ns,
+            ..estimate
+        };
         if let Err(err) = self.controller.on_estimate(estimate, now) {
             tracing::debug!("estimate refused: {err}");
         }
@@ -263,6 +304,11 @@ impl Loop<'_> {
 
     fn service_base(&mut self) {
         let report = self.base.report(&self.clock);
+        if let Some(why) = report.dead {
+            self.controller.on_link_lost();
+            self.base_death.get_or_insert(why);
+            return;
+        }
         match (self.base_link_up, report.link_up) {
             (Some(true), false) => {
                 self.counters.bump("link_losses");
@@ -281,6 +327,26 @@ impl Loop<'_> {
             self.last_sample = report.sample_count;
             if let Some(feedback) = report.feedback {
                 self.controller.on_feedback(&feedback);
+            }
+        }
+    }
+
+    /// Measures the wall clock against control time; a step back stops the
+    /// controller until fresh measurements arrive.
+    fn watch_wall_clock(&mut self, now: u64) {
+        match self.wall_offset.observe(self.clock.wall_ns(), now) {
+            WallStepSeen::None => {}
+            WallStepSeen::Forward(ns) => {
+                self.counters.bump("wall_clock_steps_forward");
+                tracing::warn!("the wall clock stepped forward by {:.3} s", ns as f64 / 1e9);
+            }
+            WallStepSeen::Back(ns) => {
+                self.counters.bump("wall_clock_steps_back");
+                tracing::warn!(
+                    "the wall clock stepped back by {:.3} s: stopping until fresh measurements",
+                    ns as f64 / 1e9
+                );
+                self.controller.on_clock_backwards(now);
             }
         }
     }
@@ -401,6 +467,8 @@ pub async fn run_agent_with(
         last_sample: u64::MAX,
         last_output: None,
         clock,
+        wall_offset: WallOffset::default(),
+        base_death: None,
         follow_when_answered,
     };
 
@@ -431,7 +499,8 @@ pub async fn run_agent_with(
                 }
             },
             _ = control.tick() => {
-                let now = state.clock.now_ns();
+                let now = state.clock.control_ns();
+                state.watch_wall_clock(now);
                 let mut answered: Option<u64> = None;
                 while let Ok(Some(sample)) = targets.try_recv() {
                     if let Some(capture_ns) = state.on_target_sample(&sample, now) {
@@ -439,6 +508,10 @@ pub async fn run_agent_with(
                     }
                 }
                 let out = state.tick(now);
+                if let Some(why) = &state.base_death {
+                    tracing::error!("{why}: the agent stops");
+                    break;
+                }
                 if let (Some(capture_ns), Some(hook)) = (answered, on_estimate_applied.as_mut()) {
                     hook(capture_ns);
                     control.reset();
@@ -450,9 +523,10 @@ pub async fn run_agent_with(
                 let wall = Instant::now();
                 if wall >= next_status {
                     next_status = wall + status_period;
-                    let stamp_ns = state.clock.now_ns();
+                    let stamp_ns = state.clock.wall_ns();
                     let mut status = state.base.robot_status(&state.robot_id, out.state, stamp_ns);
                     status.stop_reason = out.reason;
+                    status.run_id = sf_shared::wire::process_run_id();
                     if let Err(err) = status_pub.put(&status).await {
                         state.counters.bump("status_put_errors");
                         tracing::debug!("{err}");
@@ -493,6 +567,9 @@ pub async fn run_agent_with(
         s.stop();
         stats
     });
+    if let Some(why) = state.base_death {
+        return Err(AgentError::BaseDied(why));
+    }
     Ok(AgentSummary {
         controller: state.controller.stats(),
         capture,
@@ -546,8 +623,54 @@ fn telemetry_message(
     Telemetry {
         node: NODE_NAME.into(),
         robot_id: state.robot_id.clone(),
-        stamp_ns: unix_time_ns(),
+        stamp_ns: state.clock.wall_ns(),
         counters,
         gauges,
+    }
+}
+
+/// Whether a command issued at `issued_ns` (the operator's wall clock) may
+/// act at `wall_ns` (ours): within `max_age_s` either way. Stopping is never
+/// stale: EStop and StopFollowing always pass.
+pub fn command_fresh(
+    action: &CommandAction,
+    issued_ns: u64,
+    wall_ns: u64,
+    max_age_s: f64,
+) -> Result<(), String> {
+    if matches!(action, CommandAction::EStop | CommandAction::StopFollowing) {
+        return Ok(());
+    }
+    let limit_ns = (max_age_s * 1e9) as u64;
+    let off_ns = issued_ns.abs_diff(wall_ns);
+    if off_ns <= limit_ns {
+        return Ok(());
+    }
+    Err(format!(
+        "issued {:.1} s {} this robot's clock (limit {max_age_s} s)",
+        off_ns as f64 / 1e9,
+        if issued_ns < wall_ns {
+            "before"
+        } else {
+            "after"
+        }
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NOW: u64 = 1_700_000_000_000_000_000;
+
+    #[test]
+    fn only_recent_commands_act_but_stopping_always_does() {
+        let s = 1_000_000_000;
+        assert!(command_fresh(&CommandAction::StartFollowing, NOW - 2 * s, NOW, 10.0).is_ok());
+        assert!(command_fresh(&CommandAction::StartFollowing, NOW - 11 * s, NOW, 10.0).is_err());
+        assert!(command_fresh(&CommandAction::ClearEStop, NOW + 11 * s, NOW, 10.0).is_err());
+        assert!(command_fresh(&CommandAction::ClearEStop, 1, NOW, 10.0).is_err());
+        assert!(command_fresh(&CommandAction::EStop, 1, NOW, 10.0).is_ok());
+        assert!(command_fresh(&CommandAction::StopFollowing, 1, NOW, 10.0).is_ok());
     }
 }

@@ -131,6 +131,16 @@ pub struct FollowConfig {
     pub search_turn_rad_per_s: f64,
     /// Drive only while the perception server's liveliness token is present.
     pub require_server_liveliness: bool,
+    /// Oldest real measurement (a `tracking` estimate) a coasting estimate
+    /// may still be followed on, seconds; beyond it a safety stop
+    /// (`measurement_too_old`). The tracker coasts for up to 2 s, so the
+    /// estimate timeout alone bounds only the message's age.
+    pub max_measurement_age_s: f64,
+    /// Longest gap between base statuses (SIPs) before a safety stop
+    /// (`sip_silence`), seconds: two 100 ms SIP periods plus 50 ms of
+    /// scheduling jitter. Without SIPs the stall, bumper and e-stop bits are
+    /// unseen, even while other packets keep the link up.
+    pub max_sip_silence_s: f64,
 }
 
 impl Default for FollowConfig {
@@ -193,6 +203,8 @@ impl Default for FollowConfig {
             camera_forward_offset_m: 0.0,
             search_turn_rad_per_s: 0.0,
             require_server_liveliness: true,
+            max_measurement_age_s: 1.5,
+            max_sip_silence_s: 0.25,
         }
     }
 }
@@ -325,13 +337,6 @@ impl Validate for FollowConfig {
         )?;
         check_range(
             prefix,
-            "camera_forward_offset_m",
-            self.camera_forward_offset_m,
-            -1.0,
-            1.0,
-        )?;
-        check_range(
-            prefix,
             "min_stop_distance_m",
             self.min_stop_distance_m,
             0.3,
@@ -376,10 +381,31 @@ impl Validate for FollowConfig {
         )?;
         check_range(
             prefix,
+            "camera_forward_offset_m",
+            self.camera_forward_offset_m,
+            -1.0,
+            1.0,
+        )?;
+        check_range(
+            prefix,
             "search_turn_rad_per_s",
             self.search_turn_rad_per_s,
             0.0,
             self.max_angular_rad_per_s.max(0.0),
+        )?;
+        check_range(
+            prefix,
+            "max_measurement_age_s",
+            self.max_measurement_age_s,
+            0.05,
+            10.0,
+        )?;
+        check_range(
+            prefix,
+            "max_sip_silence_s",
+            self.max_sip_silence_s,
+            0.05,
+            10.0,
         )
     }
 }

@@ -10,11 +10,17 @@
 //!                             ▼   ▼
 //!   engaged is shown as one of, checked in this order each tick:
 //!     SafetyStop(LinkLost)        serial link to the base is down      zero at once
-//!     SafetyStop(EstopHardware)   the robot's e-stop button is pressed zero at once
+//!     SafetyStop(SipSilence)      no SIP for max_sip_silence_s         zero at once
+//!     SafetyStop(EstopHardware)   the robot's e-stop button was pressed zero at once;
+//!                                 latched until the next StartFollowing
 //!     SafetyStop(Stall|Bumper)    on two SIPs in a row; latched until  zero at once
 //!                                 the next StartFollowing
+//!     SafetyStop(ClockBackwards)  time went back in an input; until a  zero at once
+//!                                 measurement captured after it
 //!     SafetyStop(ServerLost)      perception server's token gone       zero at once
 //!     SafetyStop(NoFreshEstimate) no estimate for estimate_timeout_s   zero (after the ramp)
+//!     SafetyStop(MeasurementTooOld) estimates arrive, but only coasting zero at once
+//!                                 ones since max_measurement_age_s
 //!     Searching                   the tracker reports the target lost  decelerate, optional turn
 //!     Following                   PID on range and bearing
 //! ```
@@ -24,11 +30,18 @@
 //! robot is already slowing when the perception results falter and is
 //! commanded to zero by the time they count as stale. That cap, and the
 //! configured maxima, are applied last, after the acceleration limits: they
-//! are never exceeded.
+//! are never exceeded. A coasting estimate (the tracker's prediction, not a
+//! measurement) may steer but never raises the forward speed.
+//!
+//! All times are control time (monotonic, see `agent::clock`): the agent
+//! converts the wall-clock capture stamps of estimates before handing them
+//! over. Sequence numbers are ordered per run id (the capturing agent
+//! process's); a new run id starts a new order. An operator e-stop is
+//! cleared only by a ClearEStop issued after it ([`FollowController::on_command_at`]).
 
 use serde::Serialize;
 use sf_shared::wire::{
-    CommandAction, ControllerState, Pose2D, TargetEstimate, TrackState, Twist2D,
+    CommandAction, ControllerState, Pose2D, RangeMethod, TargetEstimate, TrackState, Twist2D,
 };
 
 use super::config::FollowConfig;
@@ -116,7 +129,30 @@ pub enum EstimateRejected {
         /// The newest sequence used.
         newest: u64,
     },
+    /// A later frame of the same run captured before the one already used:
+    /// the clock went back.
+    #[error("estimate {sequence}: captured {behind_s:.3} s before frame {newest}, which it follows (clock stepped back?)")]
+    TimeWentBack {
+        /// Frame sequence.
+        sequence: u64,
+        /// The newest sequence used.
+        newest: u64,
+        /// How far back.
+        behind_s: f64,
+    },
+    /// From an agent run that a newer run replaced (an old process's last frames).
+    #[error("estimate {sequence}: from run {run_id:#x}, which a newer run replaced")]
+    RetiredRun {
+        /// Frame sequence.
+        sequence: u64,
+        /// Its run id.
+        run_id: u64,
+    },
 }
+
+/// Run ids remembered as replaced, so an old process's stragglers cannot
+/// take the order back.
+const RETIRED_RUNS_KEPT: usize = 4;
 
 /// What an operator command did.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -232,6 +268,21 @@ pub struct FollowController {
     server_alive: bool,
     hardware_estop: bool,
     latest: Option<Received>,
+    /// Runs replaced by a newer one (at most [`RETIRED_RUNS_KEPT`]).
+    retired_runs: std::collections::VecDeque<u64>,
+    /// Capture time of the newest real measurement (not a coasting prediction).
+    last_measurement_ns: Option<u64>,
+    /// Arrival of the newest base status (SIP).
+    last_feedback_ns: Option<u64>,
+    /// When time last went backwards in an input, and how many measurements
+    /// had been taken then: stopped until a newer measurement captured
+    /// after it.
+    clock_fault: Option<(u64, u64)>,
+    /// Real measurements taken.
+    measurements: u64,
+    /// Issue time (operator's wall clock) of the e-stop in force; `None`
+    /// for an unstamped one. Only a newer ClearEStop clears it.
+    estop_issued_ns: Option<u64>,
     track: Option<TargetTrack>,
     /// The person's motion (Kalman filter) and the measured latency.
     pursuit: Pursuit,
@@ -267,6 +318,12 @@ impl FollowController {
             server_alive: false,
             hardware_estop: false,
             latest: None,
+            retired_runs: std::collections::VecDeque::new(),
+            last_measurement_ns: None,
+            last_feedback_ns: None,
+            clock_fault: None,
+            measurements: 0,
+            estop_issued_ns: None,
             track: None,
             history: PoseHistory::new(HISTORY_SPAN_NS),
             measured_velocity: Twist2D::default(),
@@ -299,22 +356,48 @@ impl FollowController {
         self.last_state
     }
 
-    /// Applies an operator command.
+    /// Applies an unstamped command (in-process, tests): as if issued after
+    /// everything before it.
     pub fn on_command(&mut self, action: &CommandAction, now_ns: u64) -> CommandOutcome {
+        self.on_command_at(action, None, now_ns)
+    }
+
+    /// Applies an operator command issued at `issued_ns` (the operator's
+    /// wall clock; the agent has checked it is recent). An e-stop remembers
+    /// its issue time; a ClearEStop issued no later than it is refused, so
+    /// a delayed or replayed clear cannot cancel a newer e-stop.
+    pub fn on_command_at(
+        &mut self,
+        action: &CommandAction,
+        issued_ns: Option<u64>,
+        now_ns: u64,
+    ) -> CommandOutcome {
         match action {
             CommandAction::EStop => {
+                self.estop_issued_ns = match (self.engagement, self.estop_issued_ns, issued_ns) {
+                    // Already stopped: the newest e-stop is the one to beat.
+                    (Engagement::EStopped, Some(held), Some(new)) => Some(held.max(new)),
+                    (_, _, new) => new,
+                };
                 self.engagement = Engagement::EStopped;
                 self.command = Twist2D::default();
                 self.reset_loops();
                 CommandOutcome::Applied
             }
             CommandAction::ClearEStop => {
-                if self.engagement == Engagement::EStopped {
-                    self.engagement = Engagement::Idle;
-                    CommandOutcome::Applied
-                } else {
-                    CommandOutcome::Refused("no e-stop to clear")
+                if self.engagement != Engagement::EStopped {
+                    return CommandOutcome::Refused("no e-stop to clear");
                 }
+                if let (Some(estop), Some(clear)) = (self.estop_issued_ns, issued_ns) {
+                    if clear <= estop {
+                        return CommandOutcome::Refused(
+                            "the clear was issued before the e-stop it would clear",
+                        );
+                    }
+                }
+                self.engagement = Engagement::Idle;
+                self.estop_issued_ns = None;
+                CommandOutcome::Applied
             }
             CommandAction::StartFollowing => {
                 if self.engagement == Engagement::EStopped {
@@ -349,6 +432,23 @@ impl FollowController {
         match result {
             Ok(()) => {
                 self.stats.estimates_accepted += 1;
+                if let Some(old) = self.latest.as_ref().map(|r| r.estimate.run_id) {
+                    if old != estimate.run_id {
+                        // A new agent run: its order starts here.
+                        if self.retired_runs.len() >= RETIRED_RUNS_KEPT {
+                            self.retired_runs.pop_front();
+                        }
+                        self.retired_runs.push_back(old);
+                        self.track = None;
+                    }
+                }
+                if is_measurement(&estimate) {
+                    self.measurements += 1;
+                    self.last_measurement_ns = Some(
+                        self.last_measurement_ns
+                            .map_or(estimate.capture_ns, |m| m.max(estimate.capture_ns)),
+                    );
+                }
                 if has_position(estimate.state) && estimate.bearing_rad != 0.0 {
                     self.last_bearing_sign = estimate.bearing_rad.signum();
                 }
@@ -359,9 +459,24 @@ impl FollowController {
                     received_ns,
                 });
             }
+            Err(EstimateRejected::TimeWentBack { .. }) => {
+                self.stats.estimates_rejected += 1;
+                self.time_went_back(received_ns);
+            }
             Err(_) => self.stats.estimates_rejected += 1,
         }
         result
+    }
+
+    /// The wall clock stepped back at `now_ns` (the agent saw its offset
+    /// over control time drop): stamps from before the step cannot be
+    /// trusted, so stop until a measurement captured after it arrives.
+    pub fn on_clock_backwards(&mut self, now_ns: u64) {
+        self.time_went_back(now_ns);
+    }
+
+    fn time_went_back(&mut self, at_ns: u64) {
+        self.clock_fault = Some((at_ns, self.measurements));
     }
 
     /// Folds the estimate's odometry-frame position into the target track.
@@ -521,10 +636,22 @@ impl FollowController {
     fn check_estimate(&self, e: &TargetEstimate, received_ns: u64) -> Result<(), EstimateRejected> {
         let sequence = e.frame_sequence;
         if let Some(latest) = &self.latest {
-            if sequence < latest.estimate.frame_sequence {
-                return Err(EstimateRejected::OutOfOrder {
+            let newest = latest.estimate.frame_sequence;
+            if e.run_id != latest.estimate.run_id {
+                // Ordered within a run only; a run replaced earlier stays out.
+                if self.retired_runs.contains(&e.run_id) {
+                    return Err(EstimateRejected::RetiredRun {
+                        sequence,
+                        run_id: e.run_id,
+                    });
+                }
+            } else if sequence < newest {
+                return Err(EstimateRejected::OutOfOrder { sequence, newest });
+            } else if sequence > newest && e.capture_ns < latest.estimate.capture_ns {
+                return Err(EstimateRejected::TimeWentBack {
                     sequence,
-                    newest: latest.estimate.frame_sequence,
+                    newest,
+                    behind_s: (latest.estimate.capture_ns - e.capture_ns) as f64 / NS_PER_S,
                 });
             }
         }
@@ -565,6 +692,16 @@ impl FollowController {
     /// in statuses): odometry and safety flags.
     pub fn on_feedback(&mut self, feedback: &BaseFeedback) {
         self.link_up = true;
+        if self
+            .last_feedback_ns
+            .is_some_and(|last| feedback.stamp_ns < last)
+        {
+            self.time_went_back(feedback.stamp_ns);
+        }
+        self.last_feedback_ns = Some(
+            self.last_feedback_ns
+                .map_or(feedback.stamp_ns, |last| last.max(feedback.stamp_ns)),
+        );
         self.history.push(feedback.stamp_ns, feedback.pose);
         self.measured_velocity = feedback.velocity;
         self.hardware_estop = feedback.hardware_estop;
@@ -590,12 +727,18 @@ impl FollowController {
         {
             self.latched = contact;
         }
+        if feedback.hardware_estop && self.engagement == Engagement::Engaged {
+            // The button cut motor power; its release must not restart the
+            // robot: latched until an operator's StartFollowing.
+            self.latched = Some(StopReason::EstopHardware);
+        }
     }
 
     /// The serial link to the base went down: odometry restarts after a
     /// reconnection, so the history is dropped.
     pub fn on_link_lost(&mut self) {
         self.link_up = false;
+        self.last_feedback_ns = None;
         self.contact_samples = 0;
         self.history.clear();
         self.pursuit.reset();
@@ -638,6 +781,11 @@ impl FollowController {
         self.stats.steps += 1;
         let dt_s = match self.last_step_ns {
             Some(last) if now_ns > last => ((now_ns - last) as f64 / NS_PER_S).min(MAX_STEP_S),
+            Some(last) if now_ns < last => {
+                // Control time went back: a stop, not a frozen command.
+                self.time_went_back(now_ns);
+                0.0
+            }
             _ => 0.0,
         };
         self.last_step_ns = Some(now_ns);
@@ -652,11 +800,32 @@ impl FollowController {
         if !self.link_up {
             return self.stop_now(ControllerState::SafetyStop, Some(StopReason::LinkLost));
         }
+        let silence_ns = (self.cfg.max_sip_silence_s * NS_PER_S) as u64;
+        if self
+            .last_feedback_ns
+            .is_some_and(|at| now_ns.saturating_sub(at) > silence_ns)
+        {
+            // Packets may still arrive (the link is up), but without SIPs the
+            // stall, bumper and e-stop bits are unseen.
+            return self.stop_now(ControllerState::SafetyStop, Some(StopReason::SipSilence));
+        }
         if self.hardware_estop {
             return self.stop_now(ControllerState::SafetyStop, Some(StopReason::EstopHardware));
         }
         if let Some(reason) = self.latched {
             return self.stop_now(ControllerState::SafetyStop, Some(reason));
+        }
+        if let Some((at_ns, taken)) = self.clock_fault {
+            // A measurement taken since, and captured after the moment
+            // (stamps from before it may sit in the "future").
+            if self.measurements > taken && self.last_measurement_ns.is_some_and(|m| m > at_ns) {
+                self.clock_fault = None;
+            } else {
+                return self.stop_now(
+                    ControllerState::SafetyStop,
+                    Some(StopReason::ClockBackwards),
+                );
+            }
         }
         if self.cfg.require_server_liveliness && !self.server_alive {
             return self.stop_now(ControllerState::SafetyStop, Some(StopReason::ServerLost));
@@ -693,6 +862,21 @@ impl FollowController {
             return self.finish(ControllerState::Searching, None, None, linear_cap);
         }
 
+        // The tracker coasts for up to 2 s: bound the age of the last real
+        // measurement, not only of the message.
+        let prediction = !is_measurement(&received.estimate);
+        let measurement_limit_ns = (self.cfg.max_measurement_age_s * NS_PER_S) as u64;
+        if prediction
+            && self
+                .last_measurement_ns
+                .is_none_or(|m| now_ns.saturating_sub(m) > measurement_limit_ns)
+        {
+            return self.stop_now(
+                ControllerState::SafetyStop,
+                Some(StopReason::MeasurementTooOld),
+            );
+        }
+
         let target = self.target_now(&received.estimate, now_ns);
         let closer_than_target = target.range_m < self.cfg.target_distance_m;
 
@@ -715,6 +899,12 @@ impl FollowController {
             (false, _) => linear_cap,
             (true, Some(p)) => p.below_goal_max_m_per_s.min(linear_cap),
             (true, None) => 0.0,
+        };
+        // A prediction may steer but not speed the robot up.
+        let hard_forward_max = if prediction {
+            hard_forward_max.min(self.command.linear_m_per_s.max(0.0))
+        } else {
+            hard_forward_max
         };
         let forward_max = if self.turning_in_place {
             0.0
@@ -909,6 +1099,11 @@ impl FollowController {
             },
         )
     }
+}
+
+/// A real measurement: seen in this frame and ranged, not predicted.
+fn is_measurement(e: &TargetEstimate) -> bool {
+    e.state == TrackState::Tracking && e.range_method != RangeMethod::Predicted
 }
 
 /// Whether a tracker state carries a position to follow.

@@ -275,6 +275,7 @@ fn fresh_estimates_resume_following_after_a_stale_stop() {
 fn waits_for_the_first_estimate_then_stops() {
     let mut c = engaged(FollowConfig::default());
     assert_eq!(c.step(T0 + 100 * MS).state, ControllerState::Searching);
+    c.on_feedback(&feedback(T0 + 600 * MS, Pose2D::default()));
     let out = c.step(T0 + 600 * MS);
     assert_eq!(out.state, ControllerState::SafetyStop);
     assert_eq!(out.reason, Some(StopReason::NoFreshEstimate));
@@ -715,4 +716,239 @@ fn speed_feed_forward_trades_walking_lag_for_some_overshoot() {
     );
     assert!(lag_half < lag_off);
     assert!(closest_off > 1.9 && closest_half > 1.8);
+}
+
+// ---- issue 17: motion safety
+
+fn coasting(sequence: u64, capture_ns: u64, range_m: f64) -> TargetEstimate {
+    TargetEstimate {
+        state: TrackState::Coasting,
+        range_method: RangeMethod::Predicted,
+        ..estimate(sequence, capture_ns, range_m, 0.0)
+    }
+}
+
+#[test]
+fn time_going_back_is_a_safety_stop_until_a_newer_measurement() {
+    let mut c = engaged(FollowConfig::default());
+    let out = run_static(&mut c, T0, 40, 5.0, 0.0);
+    assert!(out.command.linear_m_per_s > 0.3);
+    // The control clock itself going back: a stop, not a frozen command.
+    let back = T0 + 40 * 50 * MS - 200 * MS;
+    c.on_feedback(&feedback(back, Pose2D::default()));
+    let out = c.step(back);
+    assert_eq!(out.reason, Some(StopReason::ClockBackwards));
+    assert_eq!(out.command, Twist2D::default());
+    // The agent saw the wall clock step back: same stop, until a
+    // measurement captured after it.
+    let mut c = engaged(FollowConfig::default());
+    run_static(&mut c, T0, 40, 5.0, 0.0);
+    let now = T0 + 41 * 50 * MS;
+    c.on_clock_backwards(now);
+    c.on_feedback(&feedback(now, Pose2D::default()));
+    assert_eq!(c.step(now).reason, Some(StopReason::ClockBackwards));
+    let later = now + 50 * MS;
+    c.on_feedback(&feedback(later, Pose2D::default()));
+    c.on_estimate(estimate(100_000, later, 5.0, 0.0), later)
+        .expect("valid");
+    assert_eq!(c.step(later).state, ControllerState::Following);
+}
+
+#[test]
+fn a_later_frame_captured_earlier_is_refused_and_stops() {
+    let mut c = engaged(FollowConfig::default());
+    run_static(&mut c, T0, 20, 5.0, 0.0);
+    let now = T0 + 21 * 50 * MS;
+    // Sequence goes on, capture time jumps 1 s back: the capturing clock stepped.
+    let err = c
+        .on_estimate(estimate(1_000_000, now - 1_000 * MS, 5.0, 0.0), now)
+        .expect_err("time went back");
+    assert!(
+        matches!(err, EstimateRejected::TimeWentBack { .. }),
+        "{err}"
+    );
+    c.on_feedback(&feedback(now, Pose2D::default()));
+    assert_eq!(c.step(now).reason, Some(StopReason::ClockBackwards));
+}
+
+#[test]
+fn a_coasting_estimate_steers_but_never_speeds_up() {
+    let mut c = engaged(FollowConfig::default());
+    let out = run_static(&mut c, T0, 6, 5.0, 0.0);
+    let speed = out.command.linear_m_per_s;
+    assert!(speed > 0.0 && speed < 0.4, "{speed}");
+    // The tracker coasts, claiming the person is far away: a measurement
+    // would accelerate the robot, a prediction must not.
+    let mut t = T0 + 6 * 50 * MS;
+    for i in 0..10 {
+        t += 50 * MS;
+        c.on_feedback(&feedback(t, Pose2D::default()));
+        c.on_estimate(coasting(10_000 + i, t, 9.0), t)
+            .expect("valid coasting estimate");
+        let out = c.step(t);
+        assert_eq!(out.state, ControllerState::Following);
+        assert!(
+            out.command.linear_m_per_s <= speed + 1e-9,
+            "coasting sped up: {} > {speed}",
+            out.command.linear_m_per_s
+        );
+    }
+}
+
+#[test]
+fn coasting_estimates_do_not_stand_in_for_measurements_for_long() {
+    let cfg = FollowConfig::default();
+    let mut c = engaged(cfg.clone());
+    run_static(&mut c, T0, 20, 5.0, 0.0);
+    let last_measurement = T0 + 20 * 50 * MS;
+    let mut t = last_measurement;
+    let mut stopped_at = None;
+    // Fresh messages every 50 ms, all predictions.
+    while t < last_measurement + 3_000 * MS {
+        t += 50 * MS;
+        c.on_feedback(&feedback(t, Pose2D::default()));
+        c.on_estimate(coasting((t - T0) / MS, t, 5.0), t)
+            .expect("valid");
+        let out = c.step(t);
+        if out.state == ControllerState::SafetyStop {
+            assert_eq!(out.reason, Some(StopReason::MeasurementTooOld));
+            assert_eq!(out.command, Twist2D::default());
+            stopped_at.get_or_insert(t);
+        }
+    }
+    let stopped_at = stopped_at.expect("a stop on the measurement's age");
+    let limit_ns = (cfg.max_measurement_age_s * 1e9) as u64;
+    assert!(stopped_at - last_measurement > limit_ns);
+    assert!(stopped_at - last_measurement <= limit_ns + 50 * MS);
+}
+
+#[test]
+fn a_new_run_id_resets_the_order_and_the_old_run_stays_out() {
+    let mut c = engaged(FollowConfig::default());
+    run_static(&mut c, T0, 4, 5.0, 0.0);
+    let now = T0 + 5 * 50 * MS;
+    // An old process after a quick restart: one very high sequence number.
+    c.on_estimate(estimate(9_000_000, now, 5.0, 0.0), now)
+        .expect("valid");
+    // The new run counts from 1 again: followed at once.
+    let now = now + 50 * MS;
+    let fresh = TargetEstimate {
+        run_id: 2,
+        ..estimate(1, now, 5.0, 0.0)
+    };
+    c.on_estimate(fresh, now)
+        .expect("a new run id starts a new order");
+    c.on_feedback(&feedback(now, Pose2D::default()));
+    assert_eq!(c.step(now).state, ControllerState::Following);
+    // The old run's stragglers cannot take the order back.
+    let now = now + 50 * MS;
+    let err = c
+        .on_estimate(estimate(9_000_001, now, 5.0, 0.0), now)
+        .expect_err("retired run");
+    assert!(matches!(err, EstimateRejected::RetiredRun { .. }), "{err}");
+    // Within the new run, order still holds.
+    let err = c
+        .on_estimate(
+            TargetEstimate {
+                run_id: 2,
+                ..estimate(0, now, 5.0, 0.0)
+            },
+            now,
+        )
+        .expect_err("out of order");
+    assert!(matches!(err, EstimateRejected::OutOfOrder { .. }), "{err}");
+}
+
+#[test]
+fn sip_silence_beyond_two_periods_is_a_safety_stop() {
+    let cfg = FollowConfig::default();
+    let mut c = engaged(cfg.clone());
+    run_static(&mut c, T0, 20, 5.0, 0.0);
+    let last_sip = T0 + 20 * 50 * MS;
+    // Estimates keep coming; SIPs do not (the link itself is still up).
+    let mut t = last_sip;
+    let mut stopped_at = None;
+    while t < last_sip + 1_000 * MS {
+        t += 20 * MS;
+        c.on_estimate(estimate((t - T0) / MS, t, 5.0, 0.0), t)
+            .expect("valid");
+        let out = c.step(t);
+        if out.state == ControllerState::SafetyStop {
+            assert_eq!(out.reason, Some(StopReason::SipSilence));
+            assert_eq!(out.command, Twist2D::default());
+            stopped_at.get_or_insert(t);
+        }
+    }
+    let stopped_at = stopped_at.expect("a stop on SIP silence");
+    let limit_ns = (cfg.max_sip_silence_s * 1e9) as u64;
+    assert!(stopped_at - last_sip > limit_ns && stopped_at - last_sip <= limit_ns + 20 * MS);
+    // SIPs back: following resumes.
+    t += 20 * MS;
+    c.on_feedback(&feedback(t, Pose2D::default()));
+    c.on_estimate(estimate((t - T0) / MS, t, 5.0, 0.0), t)
+        .expect("valid");
+    assert_eq!(c.step(t).state, ControllerState::Following);
+}
+
+#[test]
+fn only_a_clear_issued_after_the_e_stop_clears_it() {
+    let mut c = engaged(FollowConfig::default());
+    let issued = 1_700_000_000_000_000_000u64;
+    assert_eq!(
+        c.on_command_at(&CommandAction::EStop, Some(issued), T0),
+        CommandOutcome::Applied
+    );
+    // A clear from before the e-stop (delayed on the network, or replayed).
+    assert!(matches!(
+        c.on_command_at(&CommandAction::ClearEStop, Some(issued - 1), T0),
+        CommandOutcome::Refused(_)
+    ));
+    assert!(matches!(
+        c.on_command_at(&CommandAction::ClearEStop, Some(issued), T0),
+        CommandOutcome::Refused(_)
+    ));
+    assert_eq!(c.step(T0).state, ControllerState::EStopped);
+    // A second e-stop raises the bar.
+    c.on_command_at(&CommandAction::EStop, Some(issued + 10), T0);
+    assert!(matches!(
+        c.on_command_at(&CommandAction::ClearEStop, Some(issued + 5), T0),
+        CommandOutcome::Refused(_)
+    ));
+    assert_eq!(
+        c.on_command_at(&CommandAction::ClearEStop, Some(issued + 11), T0),
+        CommandOutcome::Applied
+    );
+    assert_eq!(c.step(T0).state, ControllerState::Idle);
+}
+
+#[test]
+fn a_released_hardware_e_stop_needs_a_new_start() {
+    let mut c = engaged(FollowConfig::default());
+    run_static(&mut c, T0, 20, 5.0, 0.0);
+    let mut t = T0 + 21 * 50 * MS;
+    c.on_feedback(&BaseFeedback {
+        hardware_estop: true,
+        motors_enabled: false,
+        ..feedback(t, Pose2D::default())
+    });
+    assert_eq!(c.step(t).reason, Some(StopReason::EstopHardware));
+    // Released: still stopped, with fresh estimates arriving.
+    for _ in 0..10 {
+        t += 50 * MS;
+        c.on_feedback(&feedback(t, Pose2D::default()));
+        c.on_estimate(estimate((t - T0) / MS, t, 5.0, 0.0), t)
+            .expect("valid");
+        let out = c.step(t);
+        assert_eq!(out.reason, Some(StopReason::EstopHardware));
+        assert_eq!(out.command, Twist2D::default());
+    }
+    assert_eq!(
+        c.on_command(&CommandAction::StartFollowing, t),
+        CommandOutcome::Applied
+    );
+    t += 50 * MS;
+    c.on_feedback(&feedback(t, Pose2D::default()));
+    c.on_estimate(estimate((t - T0) / MS, t, 5.0, 0.0), t)
+        .expect("valid");
+    assert_eq!(c.step(t).state, ControllerState::Following);
 }

@@ -60,6 +60,15 @@ pub struct PioneerConfig {
     pub sonar: bool,
     /// Override DistConvFactor, mm per position unit (unset: from the subclass).
     pub dist_mm_per_unit: Option<f64>,
+    /// Deceleration the driver commands (SETA, negative) before it turns the
+    /// motors off, mm/s²: unpowered motors do not brake, so an e-stop first
+    /// brakes the robot to rest with this, then cuts power.
+    pub brake_decel_mm_per_s2: u16,
+    /// The same for turning (SETRA, negative), deg/s².
+    pub brake_rot_decel_deg_per_s2: u16,
+    /// Longest wait for the robot to report rest before the motors go off
+    /// anyway, ms.
+    pub brake_timeout_ms: u64,
 }
 
 impl Default for PioneerConfig {
@@ -85,6 +94,9 @@ impl Default for PioneerConfig {
             reconnect_interval_ms: 1000,
             sonar: false,
             dist_mm_per_unit: None,
+            brake_decel_mm_per_s2: 1000,
+            brake_rot_decel_deg_per_s2: 300,
+            brake_timeout_ms: 2500,
         }
     }
 }
@@ -134,6 +146,10 @@ impl PioneerConfig {
     /// See [`Self::reconnect_interval_ms`].
     pub fn reconnect_interval(&self) -> Duration {
         ms(self.reconnect_interval_ms)
+    }
+    /// See [`Self::brake_timeout_ms`].
+    pub fn brake_timeout(&self) -> Duration {
+        ms(self.brake_timeout_ms)
     }
 }
 
@@ -219,6 +235,21 @@ impl Validate for PioneerConfig {
         if let Some(d) = self.dist_mm_per_unit {
             check_range(prefix, "dist_mm_per_unit", d, 0.01, 100.0)?;
         }
+        check_range(
+            prefix,
+            "brake_decel_mm_per_s2",
+            self.brake_decel_mm_per_s2,
+            100,
+            10_000,
+        )?;
+        check_range(
+            prefix,
+            "brake_rot_decel_deg_per_s2",
+            self.brake_rot_decel_deg_per_s2,
+            30,
+            3_000,
+        )?;
+        check_range(prefix, "brake_timeout_ms", self.brake_timeout_ms, 0, 10_000)?;
         Ok(())
     }
 }

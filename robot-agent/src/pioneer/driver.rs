@@ -15,6 +15,14 @@
 //! * SYNC0 is byte-identical to PULSE, so sending it to a robot a dead client
 //!   left open would revive that robot. The driver therefore listens before
 //!   SYNC0: SIPs mean "left open", answered by VEL 0, RVEL 0, CLOSE.
+//! * Unpowered motors do not brake. Turning the motors off while moving
+//!   (an operator e-stop, shutdown) first commands VEL 0 / RVEL 0 with the
+//!   braking deceleration (`brake_decel_mm_per_s2`), and sends ENABLE 0 only
+//!   once a SIP shows the robot at rest (or `brake_timeout_ms` passed).
+//! * The firmware caps speed too: SETV / SETRV with the configured limits go
+//!   out at every connect. A pressed hardware e-stop cancels the motors
+//!   request; after its release only a new `enable_motors(true)` (an
+//!   operator's StartFollowing) powers them again.
 
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -271,6 +279,17 @@ const ENABLE_TRIES: u32 = 3;
 /// Longest single read inside [`Pioneer::service`], so sends stay on time.
 const SERVICE_SLICE: Duration = Duration::from_millis(20);
 
+/// Below these measured speeds the robot counts as at rest.
+const REST_MM_PER_S: f64 = 10.0;
+const REST_DEG_PER_S: f64 = 2.0;
+
+/// A stop in progress before the motors go off.
+#[derive(Debug, Clone, Copy)]
+struct Braking {
+    started: Instant,
+    sent: bool,
+}
+
 /// An ENABLE the robot has not yet confirmed in a SIP.
 #[derive(Debug, Clone, Copy)]
 struct PendingEnable {
@@ -293,6 +312,12 @@ pub struct Pioneer {
     watchdog: Duration,
     want_motors: bool,
     pending_enable: Option<PendingEnable>,
+    braking: Option<Braking>,
+    /// The decelerations (translation, rotation) of normal driving, restored
+    /// when the motors come on again after a brake; unknown: not restored.
+    normal_decel: (Option<u16>, Option<u16>),
+    /// A brake changed the decelerations since the last restore.
+    decel_overridden: bool,
     setpoint: (i16, i16),
     setpoint_at: Option<Instant>,
     sent_motion: Option<(i16, i16)>,
@@ -331,6 +356,9 @@ impl Pioneer {
             watchdog: Duration::from_millis(cfg.robot_watchdog_ms),
             want_motors: false,
             pending_enable: None,
+            braking: None,
+            normal_decel: (None, None),
+            decel_overridden: false,
             setpoint: (0, 0),
             setpoint_at: None,
             sent_motion: None,
@@ -401,9 +429,24 @@ impl Pioneer {
     /// Motors on or off. Sent on the next service and repeated (up to three
     /// times) until a SIP confirms it; a later change on the robot (MOTORS
     /// button, e-stop) is reported, not overridden.
+    ///
+    /// Off while moving brakes first (see the module docs): the robot is
+    /// commanded to rest with the braking deceleration, and ENABLE 0 waits
+    /// for a SIP at rest.
     pub fn enable_motors(&mut self, on: bool) {
         self.want_motors = on;
         self.status.motors_requested = on;
+        if on {
+            self.braking = None;
+        } else if self.conn.is_some() && self.status.motors_enabled {
+            self.stop();
+            if self.braking.is_none() {
+                self.braking = Some(Braking {
+                    started: Instant::now(),
+                    sent: false,
+                });
+            }
+        }
         self.pending_enable = Some(PendingEnable {
             on,
             sent: 0,
@@ -412,6 +455,9 @@ impl Pioneer {
     }
 
     fn effective_setpoint(&self, now: Instant) -> (i16, i16) {
+        if self.braking.is_some() {
+            return (0, 0);
+        }
         match self.setpoint_at {
             Some(at) if now.saturating_duration_since(at) <= self.cfg.setpoint_timeout() => {
                 self.setpoint
@@ -534,6 +580,7 @@ impl Pioneer {
         s.front_bumpers = sip.front_bumpers();
         s.rear_bumpers = sip.rear_bumpers();
         s.motors_enabled = sip.motors_enabled();
+        let estop_pressed = sip.estop() && !s.estop;
         s.estop = sip.estop();
         for r in &sip.sonar {
             let i = usize::from(r.index);
@@ -544,6 +591,21 @@ impl Pioneer {
         }
         s.sips += 1;
         s.last_sip_at = Some(now);
+        if estop_pressed {
+            // The button cut motor power. Releasing it must not bring the
+            // motors back on its own: forget the request (and any ENABLE 1
+            // still being retried, and the re-enable after a reconnect).
+            s.hardware_estops += 1;
+            s.motors_requested = false;
+            self.want_motors = false;
+            self.braking = None;
+            if self.pending_enable.is_some_and(|p| p.on) {
+                self.pending_enable = None;
+            }
+            tracing::warn!(
+                "pioneer: hardware e-stop pressed; motors stay off until an operator enables them"
+            );
+        }
         if let Some(p) = self.pending_enable {
             if p.sent > 0 && s.motors_enabled == p.on {
                 self.pending_enable = None;
@@ -569,7 +631,24 @@ impl Pioneer {
                 now.saturating_duration_since(self.last_tx).as_millis()
             );
         }
-        if let Some(p) = &mut self.pending_enable {
+        if let Some(b) = &mut self.braking {
+            if !b.sent {
+                b.sent = true;
+                self.status.brakes += 1;
+                self.decel_overridden = true;
+                out.extend(brake_commands(&self.cfg));
+                self.sent_motion = Some((0, 0));
+                self.last_motion_tx = now;
+            }
+            let started = b.started;
+            if self.at_rest_since(started)
+                || now.saturating_duration_since(started) >= self.cfg.brake_timeout()
+            {
+                self.braking = None;
+            }
+        }
+        let braking = self.braking.is_some();
+        if let Some(p) = self.pending_enable.as_mut().filter(|p| !(braking && !p.on)) {
             let due = p
                 .last_at
                 .is_none_or(|t| now.saturating_duration_since(t) >= ENABLE_RETRY);
@@ -586,6 +665,16 @@ impl Pioneer {
                 );
                 self.pending_enable = None;
             } else if due {
+                if p.on && self.decel_overridden {
+                    // Back to the decelerations of normal driving.
+                    self.decel_overridden = false;
+                    if let Some(d) = self.normal_decel.0 {
+                        out.push(Command::SetA(-clamp_i16(d)));
+                    }
+                    if let Some(d) = self.normal_decel.1 {
+                        out.push(Command::SetRa(-clamp_i16(d)));
+                    }
+                }
                 out.push(Command::Enable(p.on));
                 p.sent += 1;
                 p.last_at = Some(now);
@@ -737,7 +826,23 @@ impl Pioneer {
                 waited_ms,
             });
         }
-        let mut first = vec![Command::Vel(0), Command::Rvel(0)];
+        // The firmware caps speed too (SETV / SETRV), so a request that got
+        // past the driver's clamp still cannot exceed the configured limits.
+        let mut first = vec![
+            Command::Vel(0),
+            Command::Rvel(0),
+            Command::SetV(limit_i16(self.cfg.max_vel_mm_per_s)),
+            Command::SetRv(limit_i16(self.cfg.max_rvel_deg_per_s)),
+        ];
+        let robot = self.status.robot_config.as_ref();
+        self.normal_decel = (
+            self.cfg
+                .trans_decel_mm_per_s2
+                .or(robot.map(|c| c.trans_decel)),
+            self.cfg.rot_decel_deg_per_s2.or(robot.map(|c| c.rot_decel)),
+        );
+        self.decel_overridden = false;
+        self.braking = None;
         if let Some(a) = self.cfg.trans_accel_mm_per_s2 {
             first.push(Command::SetA(clamp_i16(a)));
         }
@@ -782,6 +887,11 @@ impl Pioneer {
         self.shut_down = true;
         self.want_motors = false;
         self.stop();
+        if self.conn.is_some() && self.status.motors_enabled && self.moving() {
+            if let Err(err) = self.brake_to_rest() {
+                tracing::warn!("pioneer: braking before shutdown: {err}");
+            }
+        }
         let Some(mut conn) = self.conn.take() else {
             return Ok(());
         };
@@ -798,6 +908,62 @@ impl Pioneer {
         self.status.commanded_vel_mm_per_s = 0;
         self.status.commanded_rvel_deg_per_s = 0;
         result.map_err(io_err)
+    }
+}
+
+impl Pioneer {
+    /// The last SIP showed the robot moving.
+    fn moving(&self) -> bool {
+        self.status.vel_mm_per_s.abs() >= REST_MM_PER_S
+            || self.status.rvel_deg_per_s.abs() >= REST_DEG_PER_S
+    }
+
+    /// A SIP that arrived after `since` shows the robot at rest.
+    fn at_rest_since(&self, since: Instant) -> bool {
+        self.status.last_sip_at.is_some_and(|at| at > since) && !self.moving()
+    }
+
+    /// Brakes to rest and waits for it (at most `brake_timeout_ms`), blocking.
+    fn brake_to_rest(&mut self) -> io::Result<()> {
+        let started = Instant::now();
+        self.status.brakes += 1;
+        if let Some(c) = self.conn.as_mut() {
+            c.send(&brake_commands(&self.cfg))?;
+        }
+        self.last_tx = started;
+        let deadline = started + self.cfg.brake_timeout();
+        while Instant::now() < deadline && !self.at_rest_since(started) {
+            self.pump((Instant::now() + SERVICE_SLICE).min(deadline))?;
+            let now = Instant::now();
+            if now.saturating_duration_since(self.last_tx) >= self.cfg.refresh() {
+                // Keep the watchdog fed while waiting.
+                if let Some(c) = self.conn.as_mut() {
+                    c.send(&[Command::Pulse])?;
+                }
+                self.last_tx = now;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Zero speed with the braking decelerations, in the order the robot needs
+/// them: decelerations first, so VEL 0 already ramps with them.
+fn brake_commands(cfg: &PioneerConfig) -> [Command; 4] {
+    [
+        Command::SetA(-clamp_i16(cfg.brake_decel_mm_per_s2)),
+        Command::SetRa(-clamp_i16(cfg.brake_rot_decel_deg_per_s2)),
+        Command::Vel(0),
+        Command::Rvel(0),
+    ]
+}
+
+/// A configured speed limit (validated to 0..=1200) as a command argument.
+fn limit_i16(v: f64) -> i16 {
+    if v.is_finite() {
+        v.clamp(0.0, f64::from(i16::MAX)).round() as i16
+    } else {
+        0
     }
 }
 

@@ -3,6 +3,8 @@
 //! Requests travel in a `watch` channel (latest value wins, so a slow driver
 //! thread never queues stale motion); the status comes back the same way.
 //! The thread owns the blocking serial port and services it every 20 ms.
+//! Should the thread die (a panic), [`PioneerHandle::driver_death`] says so
+//! and the status reports the link down: nothing will reconnect it.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -33,6 +35,8 @@ pub struct PioneerHandle {
     status: watch::Receiver<PioneerStatus>,
     abort: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
+    /// Why the thread ended on its own, once that was seen.
+    death: Option<String>,
 }
 
 /// How long the thread waits in the driver per loop.
@@ -59,7 +63,30 @@ impl PioneerHandle {
             status: status_rx,
             abort,
             thread: Some(thread),
+            death: None,
         })
+    }
+
+    /// Why the driver thread ended without being asked to (it panicked, say),
+    /// or `None` while it runs. A dead driver never reconnects: whoever holds
+    /// the handle must give up.
+    pub fn driver_death(&mut self) -> Option<String> {
+        if self.death.is_none() && self.thread.as_ref().is_some_and(|t| t.is_finished()) {
+            let why = match self.thread.take().map(JoinHandle::join) {
+                Some(Err(panic)) => {
+                    let text = panic
+                        .downcast_ref::<&str>()
+                        .map(|s| (*s).to_string())
+                        .or_else(|| panic.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "no message".into());
+                    format!("the Pioneer driver thread panicked: {text}")
+                }
+                _ => "the Pioneer driver thread ended".to_string(),
+            };
+            tracing::error!("{why}");
+            self.death = Some(why);
+        }
+        self.death.clone()
     }
 
     /// See [`Pioneer::set_motion`]: mm/s and deg/s, renewed at least every
@@ -81,9 +108,14 @@ impl PioneerHandle {
         });
     }
 
-    /// The latest status.
+    /// The latest status; the link counts as down once the thread is dead
+    /// (its last status may still say up).
     pub fn status(&self) -> PioneerStatus {
-        self.status.borrow().clone()
+        let mut status = self.status.borrow().clone();
+        if self.death.is_some() || self.thread.as_ref().is_none_or(|t| t.is_finished()) {
+            status.link_up = false;
+        }
+        status
     }
 
     /// A receiver that wakes on every status change (each SIP).

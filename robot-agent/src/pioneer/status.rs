@@ -50,6 +50,11 @@ pub struct PioneerStatus {
     pub commanded_rvel_deg_per_s: i16,
     /// The caller wants the motors on.
     pub motors_requested: bool,
+    /// Brakes to rest before the motors went off (e-stop, stop, shutdown).
+    pub brakes: u64,
+    /// Times the hardware e-stop was seen pressed; each cancels the motors
+    /// request, so only a new [`super::Pioneer::enable_motors`] powers them again.
+    pub hardware_estops: u64,
     /// SIPs decoded since the driver was created.
     pub sips: u64,
     /// When the last SIP arrived.
@@ -81,12 +86,12 @@ impl PioneerStatus {
     ) -> RobotStatus {
         RobotStatus {
             robot_id: robot_id.to_string(),
+            run_id: sf_shared::wire::process_run_id(),
             stamp_ns,
             pose: Pose2D {
                 x_m: self.pose.x_mm / 1000.0,
                 y_m: self.pose.y_mm / 1000.0,
                 theta_rad: self.pose.theta_rad,
-            run_id: sf_shared::wire::process_run_id(),
             },
             velocity: Twist2D {
                 linear_m_per_s: self.vel_mm_per_s / 1000.0,
@@ -104,13 +109,13 @@ impl PioneerStatus {
             hardware_estop: self.estop,
             link_up: self.link_up,
             controller,
+            // The controller's business; the agent fills it in.
+            stop_reason: None,
         }
     }
 }
 
 #[cfg(test)]
-            // The controller's business; the agent fills it in.
-            stop_reason: None,
 mod tests {
     use super::*;
 

@@ -40,6 +40,14 @@ pub struct SimConfig {
     pub sonar_range_mm: u16,
     /// Seed of the fault-injection random stream.
     pub seed: u64,
+    /// Deceleration of a robot whose motors are unpowered (ENABLE 0, the
+    /// red e-stop button), mm/s²: nothing brakes it but friction, so it
+    /// coasts. A modelling choice, not a measurement of a P3-AT; kept below
+    /// the driver's braking deceleration, so a stop that relies on cutting
+    /// power is the slower one.
+    pub coast_decel_mm_per_s2: u16,
+    /// The same for turning, deg/s².
+    pub coast_decel_deg_per_s2: u16,
 }
 
 impl Default for SimConfig {
@@ -61,6 +69,8 @@ impl Default for SimConfig {
             battery_dv: 130,
             sonar_range_mm: 5000,
             seed: 0x5EED_F011_0A11,
+            coast_decel_mm_per_s2: 500,
+            coast_decel_deg_per_s2: 150,
         }
     }
 }
@@ -641,10 +651,16 @@ impl SimRobot {
         } else {
             (0.0, 0.0)
         };
-        if self.faults.stall || !self.motors {
-            // Stalled wheels and unpowered motors stop the robot outright.
+        if self.faults.stall {
+            // Stalled wheels stop the robot outright.
             self.v_mm_s = 0.0;
             self.w_deg_s = 0.0;
+        } else if !self.motors {
+            // Unpowered motors do not brake: the robot coasts to rest.
+            let coast = f64::from(self.cfg.coast_decel_mm_per_s2);
+            let coast_rot = f64::from(self.cfg.coast_decel_deg_per_s2);
+            self.v_mm_s = approach(self.v_mm_s, 0.0, coast, coast, dt);
+            self.w_deg_s = approach(self.w_deg_s, 0.0, coast_rot, coast_rot, dt);
         } else if self.estopping {
             let hard = f64::from(self.cfg.trans_decel_mm_per_s2).max(1000.0) * 4.0;
             let hard_rot = f64::from(self.cfg.rot_decel_deg_per_s2).max(300.0) * 4.0;
@@ -984,6 +1000,42 @@ mod tests {
             }
         }
         assert!(saw_config && saw_sip);
+    }
+
+    #[test]
+    fn unpowered_motors_coast_to_rest_instead_of_stopping_dead() {
+        let mut robot = SimRobot::new(SimConfig::default());
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        robot.receive(t, &Command::Vel(500).to_frame());
+        // PULSE within the watchdog, or it stops the robot.
+        for _ in 0..5 {
+            t += ms(500);
+            robot.receive(t, &Command::Pulse.to_frame());
+        }
+        assert_eq!(robot.snapshot().speed_mm_per_s, 500.0);
+        robot.receive(t, &Command::Enable(false).to_frame());
+        t += ms(100);
+        robot.advance(t);
+        let coast = f64::from(SimConfig::default().coast_decel_mm_per_s2);
+        let v = robot.snapshot().speed_mm_per_s;
+        assert!((v - (500.0 - coast * 0.1)).abs() < 1.0, "{v}");
+        t += ms(1000);
+        robot.advance(t);
+        assert_eq!(robot.snapshot().speed_mm_per_s, 0.0);
+        // The red button cuts power the same way.
+        robot.receive(t, &Command::Enable(true).to_frame());
+        robot.receive(t, &Command::Vel(400).to_frame());
+        for _ in 0..5 {
+            t += ms(500);
+            robot.receive(t, &Command::Pulse.to_frame());
+        }
+        robot.faults.estop_button = true;
+        t += ms(100);
+        robot.advance(t);
+        let v = robot.snapshot().speed_mm_per_s;
+        assert!(v > 300.0 && v < 400.0, "{v}");
     }
 
     #[test]

@@ -8,9 +8,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use robot_agent::agent::{run_agent, AgentConfig, AgentSummary};
+use robot_agent::agent::{
+    run_agent_with, AgentConfig, AgentOptions, AgentSummary, Clock, WallStep,
+};
 use robot_agent::capture::StereoSource;
-use robot_agent::pioneer::{PioneerConfig, PioneerHandle, SerialOpener};
+use robot_agent::pioneer::{LinkOpener, PioneerConfig, PioneerHandle, SerialOpener};
 use robot_agent::sim::{PtySim, SimConfig, SimSnapshot};
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
@@ -34,6 +36,9 @@ pub struct Rig {
     pub endpoint: String,
     pub operator: zenoh::Session,
     pub statuses: Arc<Mutex<Vec<RobotStatus>>>,
+    /// The agent's injected wall clock, when the test steps it (the fake
+    /// server stamps captures with it, as the agent's cameras would).
+    pub wall: Option<WallStep>,
     stop_agent: Option<oneshot::Sender<()>>,
     agent: Option<JoinHandle<Result<AgentSummary, robot_agent::agent::AgentError>>>,
     _status_sub: zenoh::pubsub::Subscriber<()>,
@@ -67,6 +72,17 @@ impl Rig {
         tweak: impl FnOnce(&mut AgentConfig),
         source: impl FnOnce(&AgentConfig) -> Option<Box<dyn StereoSource>>,
     ) -> Rig {
+        Self::start_with(test, tweak, source, RigExtras::default()).await
+    }
+
+    /// Starts with a camera source and the extras (a steppable wall clock,
+    /// a wrapped serial link).
+    pub async fn start_with(
+        test: &str,
+        tweak: impl FnOnce(&mut AgentConfig),
+        source: impl FnOnce(&AgentConfig) -> Option<Box<dyn StereoSource>>,
+        extras: RigExtras,
+    ) -> Rig {
         let sim = PtySim::spawn(SimConfig::default(), None).expect("pty simulator");
         let port = free_loopback_port().expect("free port");
         let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -79,13 +95,14 @@ impl Rig {
         cfg.camera.source = robot_agent::capture::SourceKind::None;
         tweak(&mut cfg);
         let keys = RobotKeys::new(test).expect("robot id");
-        let handle = PioneerHandle::spawn(
-            Box::new(SerialOpener {
-                path: sim.slave_path().to_path_buf(),
-            }),
-            &cfg.pioneer,
-        )
-        .expect("driver thread");
+        let opener: Box<dyn LinkOpener> = Box::new(SerialOpener {
+            path: sim.slave_path().to_path_buf(),
+        });
+        let opener = match extras.wrap_link {
+            Some(wrap) => wrap(opener),
+            None => opener,
+        };
+        let handle = PioneerHandle::spawn(opener, &cfg.pioneer).expect("driver thread");
         handle
             .wait_for_link(Duration::from_secs(15))
             .await
@@ -93,9 +110,20 @@ impl Rig {
         let session = open(&cfg.zenoh).await.expect("agent session");
         let source = source(&cfg);
         let (stop_tx, stop_rx) = oneshot::channel::<()>();
-        let agent = tokio::spawn(run_agent(cfg, session, Box::new(handle), source, async {
-            let _ = stop_rx.await;
-        }));
+        let options = AgentOptions {
+            clock: extras.wall.clone().map_or(Clock::Wall, Clock::SteppedWall),
+            ..AgentOptions::default()
+        };
+        let agent = tokio::spawn(run_agent_with(
+            cfg,
+            session,
+            Box::new(handle),
+            source,
+            async {
+                let _ = stop_rx.await;
+            },
+            options,
+        ));
         let operator = open(&ZenohSettings::connecting(&endpoint))
             .await
             .expect("operator session");
@@ -118,6 +146,7 @@ impl Rig {
             endpoint,
             operator,
             statuses,
+            wall: extras.wall,
             stop_agent: Some(stop_tx),
             agent: Some(agent),
             _status_sub: status_sub,
@@ -205,6 +234,25 @@ impl Rig {
         None
     }
 
+    /// Waits for the agent to end on its own (within `limit`) and returns
+    /// how it ended.
+    pub async fn wait_agent_end(
+        &mut self,
+        limit: Duration,
+    ) -> Option<Result<AgentSummary, robot_agent::agent::AgentError>> {
+        let agent = self.agent.as_mut()?;
+        let ended = tokio::time::timeout(limit, agent).await.ok()?;
+        self.agent = None;
+        Some(ended.expect("agent task"))
+    }
+
+    /// The wall time the agent stamps with.
+    pub fn wall_ns(&self) -> u64 {
+        self.wall
+            .as_ref()
+            .map_or_else(unix_time_ns, WallStep::now_ns)
+    }
+
     /// Stops the agent and returns its summary.
     pub async fn stop(mut self) -> AgentSummary {
         if let Some(tx) = self.stop_agent.take() {
@@ -217,6 +265,15 @@ impl Rig {
             .expect("agent task")
             .expect("agent ran")
     }
+}
+
+/// What [`Rig::start_with`] adds to a plain rig.
+#[derive(Default)]
+pub struct RigExtras {
+    /// Give the agent this steppable wall clock.
+    pub wall: Option<WallStep>,
+    /// Wraps the serial link opener of the driver (fault injection).
+    pub wrap_link: Option<Box<dyn FnOnce(Box<dyn LinkOpener>) -> Box<dyn LinkOpener>>>,
 }
 
 /// A scripted perception server: its own zenoh session with the server's
@@ -249,6 +306,7 @@ impl FakeServer {
         let flag = Arc::clone(&publishing);
         let sim = rig.sim.handle().clone();
         let robot_id = rig.keys.robot_id().to_string();
+        let wall = rig.wall.clone();
         let started = Instant::now();
         let task = tokio::spawn(async move {
             let _token = token;
@@ -270,8 +328,9 @@ impl FakeServer {
                     now + latency,
                     TargetEstimate {
                         robot_id: robot_id.clone(),
+                        run_id: 1,
                         frame_sequence: sequence,
-                        capture_ns: unix_time_ns(),
+                        capture_ns: wall.as_ref().map_or_else(unix_time_ns, WallStep::now_ns),
                         state: if x > 0.2 {
                             TrackState::Tracking
                         } else {
@@ -327,7 +386,6 @@ impl FakeServer {
     }
 }
 
-                        run_id: 1,
 impl Drop for FakeServer {
     fn drop(&mut self) {
         if let Some(task) = self.task.take() {

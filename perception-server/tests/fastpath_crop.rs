@@ -5,14 +5,21 @@
 
 mod common_scene;
 
+use std::time::Instant;
+
 use perception_server::fastpath::{
     epipolar_band, plan_crop, shift_people, CropDetector, FastPathConfig,
 };
 use perception_server::fusion::composite::Placement;
 use perception_server::fusion::{fuse_pair, FusionConfig, View};
+use perception_server::ident::IdentConfig;
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
 use perception_server::pose::{Keypoint, Person};
+use perception_server::server::pipeline::{PairPass, PairStrategy};
+use perception_server::server::{Perception, RobotState};
+use perception_server::track::TrackConfig;
 use sf_shared::geometry::PinholeRig;
+use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages, TrackState};
 
 use common_scene::{crops, decode_pair, expected_column_px, person_near, render_jpeg, scene};
 
@@ -190,4 +197,85 @@ fn the_crop_finds_the_same_person_as_the_full_frame() {
         );
         assert!(common >= 8, "Z {z}: only {common} keypoints in common");
     }
+}
+
+/// The server's per-pair path with crops (`[server] fast_path`) on a
+/// target walking away from 2 m to ~3.2 m: once tracked, most pairs run on
+/// tracking crops (smaller network inputs than the full frame's at 2 m),
+/// a full-frame look comes at the interval, and the tracked range stays
+/// within 3 % of the truth on every tracked pair.
+#[test]
+fn tracking_crops_follow_a_walking_target_with_full_frame_looks_between() {
+    if common_scene::skip("fastpath_crop tracking") {
+        return;
+    }
+    let scene = scene();
+    let rig = scene.rig;
+    let (target, _) = crops();
+    let mut perception = Perception::new(
+        PosePipeline::new(&PoseConfig::default()).expect("pose"),
+        rig,
+        None,
+        FusionConfig::default(),
+        IdentConfig::default(),
+    )
+    .with_crops(
+        CropDetector::new(&PoseConfig::default(), FastPathConfig::default()).expect("crops"),
+        PairStrategy::default(),
+    );
+    let mut robot = RobotState::new("r1", None, &TrackConfig::default());
+    let frame_ns = 100_000_000_u64; // 10 Hz
+    let at = |i: u64| Placement::at_bearing(&rig, 2.0 + 0.06 * i as f64, 0.03);
+    let frame = |i: u64| {
+        let (left_jpeg, right_jpeg) = render_jpeg(&scene, &[(&target, at(i))]);
+        let capture_ns = 1_700_000_000_000_000_000 + i * frame_ns;
+        StereoFrame {
+            robot_id: "r1".into(),
+            run_id: 1,
+            sequence: i,
+            left_capture_ns: capture_ns,
+            right_capture_ns: capture_ns,
+            camera: CameraSettings {
+                width_px: 640,
+                height_px: 480,
+                frame_rate_hz: 10.0,
+                jpeg_quality: 90,
+                exposure: None,
+            },
+            images: StereoImages::Pair {
+                left_jpeg,
+                right_jpeg,
+            },
+        }
+    };
+    perception
+        .process(&mut robot, &frame(0), Instant::now())
+        .expect("frame 0");
+    assert!(perception.enrol(&mut robot, None).ok);
+    let mut crop_inputs = Vec::new();
+    for i in 1..=20 {
+        let estimate = perception
+            .process(&mut robot, &frame(i), Instant::now())
+            .expect("frame");
+        if let Some(PairPass::Tracking { left, right }) = robot.last_pass {
+            assert_eq!(left.input_px, right.input_px);
+            crop_inputs.push(left.input_px.0 * left.input_px.1);
+        }
+        if estimate.state == TrackState::Tracking {
+            let truth = at(i).z_m;
+            assert!(
+                ((estimate.range_m - truth) / truth).abs() < 0.03,
+                "frame {i}: {:.3} m, truth {truth:.3} m, pass {:?}",
+                estimate.range_m,
+                robot.last_pass
+            );
+        }
+    }
+    let count = |name: &str| robot.counters.get(name).copied().unwrap_or(0);
+    assert!(count("pairs_tracking_crops") >= 10, "{:?}", robot.counters);
+    assert!(count("full_look_interval") >= 2, "{:?}", robot.counters);
+    assert!(
+        crop_inputs.iter().all(|&px| px < 432 * 368),
+        "{crop_inputs:?}"
+    );
 }

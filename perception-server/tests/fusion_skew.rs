@@ -55,14 +55,13 @@ fn a_known_skew_is_corrected_for_a_walking_target() {
     let scene = scene();
     let rig = scene.rig;
     let (target, _) = crops();
-    let mut perception = Perception {
-        pose: PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
+    let mut perception = Perception::new(
+        PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
         rig,
-        rectification: None,
-        fusion: FusionConfig::default(),
-        ident: IdentConfig::default(),
-        fast_path: None,
-    };
+        None,
+        FusionConfig::default(),
+        IdentConfig::default(),
+    );
     let start = Placement::at_bearing(&rig, 3.0, 0.12);
     // Template from a still frame.
     let mut told = RobotState::new("r1", None, &TrackConfig::default());

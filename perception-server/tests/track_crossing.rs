@@ -11,10 +11,12 @@ mod common_scene;
 
 use std::time::Instant;
 
+use perception_server::fastpath::{CropDetector, FastPathConfig};
 use perception_server::fusion::composite::Placement;
 use perception_server::fusion::FusionConfig;
 use perception_server::ident::IdentConfig;
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
+use perception_server::server::pipeline::PairStrategy;
 use perception_server::server::{Perception, RobotState};
 use perception_server::track::TrackConfig;
 use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages, TrackState};
@@ -27,9 +29,9 @@ fn frame(sequence: u64, jpegs: (Vec<u8>, Vec<u8>)) -> StereoFrame {
     let left_capture_ns = 1_700_000_000_000_000_000 + sequence * FRAME_NS;
     StereoFrame {
         robot_id: "r1".into(),
+        run_id: 1,
         sequence,
         left_capture_ns,
-        run_id: 1,
         right_capture_ns: left_capture_ns + 5_000_000,
         camera: CameraSettings {
             width_px: 640,
@@ -47,21 +49,42 @@ fn frame(sequence: u64, jpegs: (Vec<u8>, Vec<u8>)) -> StereoFrame {
 
 #[test]
 fn a_look_alike_crossing_in_front_is_coasted_through_and_the_track_returns_to_the_target() {
-    if common_scene::skip("track_crossing") {
+    crossing(false);
+}
+
+/// The same with the server's crops (`[server] fast_path`): tracking crops
+/// between full-frame looks, a look whenever the estimate is ambiguous or
+/// not tracked, so the crosser is seen.
+#[test]
+fn the_same_crossing_with_tracking_crops() {
+    let Some(robot) = crossing(true) else {
         return;
+    };
+    let count = |name: &str| robot.counters.get(name).copied().unwrap_or(0);
+    assert!(count("pairs_tracking_crops") > 0, "{:?}", robot.counters);
+    assert!(count("pairs_full_look") > 0, "{:?}", robot.counters);
+}
+
+fn crossing(with_crops: bool) -> Option<RobotState> {
+    if common_scene::skip("track_crossing") {
+        return None;
     }
+    let mut robot = RobotState::new("r1", None, &TrackConfig::default());
     let scene = scene();
     let rig = scene.rig;
     let (target, _) = crops();
-    let mut perception = Perception {
-        pose: PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
+    let mut perception = Perception::new(
+        PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
         rig,
-        rectification: None,
-        fusion: FusionConfig::default(),
-        ident: IdentConfig::default(),
-        fast_path: None,
-    };
-    let mut robot = RobotState::new("r1", None, &TrackConfig::default());
+        None,
+        FusionConfig::default(),
+        IdentConfig::default(),
+    );
+    if with_crops {
+        let crops = CropDetector::new(&PoseConfig::default(), FastPathConfig::default())
+            .expect("crop sessions");
+        perception = perception.with_crops(crops, PairStrategy::default());
+    }
     let target_at = Placement::at_bearing(&rig, 3.0, 0.04);
 
     // Enrol from the first frame, with the target alone in view.
@@ -141,4 +164,5 @@ fn a_look_alike_crossing_in_front_is_coasted_through_and_the_track_returns_to_th
         "{}",
         last.bearing_rad
     );
+    Some(robot)
 }

@@ -98,17 +98,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             (rig.pinhole(), None)
         }
     };
-    let mut perception = Perception {
-        pose: PosePipeline::new(&PoseConfig::default()).context("loading the pose network")?,
+    let mut perception = Perception::new(
+        PosePipeline::new(&PoseConfig::default()).context("loading the pose network")?,
         rig,
         rectification,
-        fusion: FusionConfig {
+        FusionConfig {
             method,
             ..FusionConfig::default()
         },
-        ident: IdentConfig::default(),
-        fast_path: None,
-    };
+        IdentConfig::default(),
+    );
     let mut timings = StageTimings::default();
     let measured = perception
         .measure(&template, &left, &right, 0, None, &mut timings)

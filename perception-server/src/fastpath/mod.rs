@@ -21,27 +21,22 @@
 //! left view, or the band would cover most of the frame anyway, the right
 //! view runs at full frame ([`FastOutcome::FullFrame`]).
 //!
-//! [`measure_fast`] is `Perception::measure` with this ordering (left full
-//! frame, identify, right crop, identify, skew, fuse, refine);
-//! `Perception::process` calls it when `[server] fast_path` is on (and so
-//! does `perception-server bench`: there is one per-pair path).
-
-use std::time::Instant;
+//! While the target is tracked the left view needs the network only around
+//! the predicted target too ([`plan_tracking`]): both views then run on
+//! crops of one input size, as one batch of two, at a scale chosen by the
+//! tracked range (a near person is big, so a smaller network input still
+//! shows them as large as a far one at full-frame scale).
+//!
+//! This module is geometry and the crop sessions only; which views run how
+//! on a given pair is decided by `server::pipeline` (one per-pair path,
+//! `Perception::process`), which calls into here and never the reverse.
 
 use opencv::core::{Mat, Rect};
 use opencv::prelude::*;
 use sf_shared::geometry::PinholeRig;
-use sf_shared::wire::StageTimings;
 
-use crate::fusion::refine::refine_right;
-use crate::fusion::skew::{correct_right_view, shifted};
-use crate::fusion::{fuse_pair, FusionMethod, View};
-use crate::ident::Template;
 use crate::pose::pipeline::{Detection, PoseConfig, PoseError, PosePipeline};
 use crate::pose::Person;
-use crate::server::pipeline::{
-    fuse_views, fusion_for, identify_view, FrameError, Measured, Perception,
-};
 
 /// Settings of the crop.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,6 +60,23 @@ pub struct FastPathConfig {
     pub max_area_fraction: f64,
     /// Sessions kept (one per input size), least recently used dropped.
     pub max_sessions: usize,
+    /// Tracking crops: a person's height assumed to turn the tracked range
+    /// into their image height, metres.
+    pub person_height_m: f64,
+    /// Tracking crops: the person's height wanted in network pixels. The
+    /// input-size table of docs/performance.md finds the target at 6 m at
+    /// 320x240, where a person is ~90 network px tall; twice that keeps
+    /// the keypoints as dense as the decoder's golden-tested full frame
+    /// sees a person at ~4 m.
+    pub person_input_px: f64,
+    /// Tracking crops: smallest scale relative to the full frame's.
+    pub min_scale: f64,
+    /// Tracking crops: margin around the predicted box on each side, as a
+    /// fraction of its height (motion between frames, arms, context).
+    pub track_margin_fraction: f64,
+    /// Tracking crops: the right view's band covers the tracked range
+    /// times `1 -/+ this` (or 3 sigma, whichever is wider).
+    pub range_band_fraction: f64,
 }
 
 impl Default for FastPathConfig {
@@ -77,7 +89,12 @@ impl Default for FastPathConfig {
             column_margin_fraction: 0.15,
             size_step_px: 32,
             max_area_fraction: 0.8,
-            max_sessions: 12,
+            max_sessions: 24,
+            person_height_m: 1.7,
+            person_input_px: 180.0,
+            min_scale: 0.3,
+            track_margin_fraction: 0.3,
+            range_band_fraction: 0.25,
         }
     }
 }
@@ -149,18 +166,29 @@ pub fn epipolar_band(
     (x1 - x0 >= 1.0 && y1 - y0 >= 1.0).then_some([x0, y0, x1, y1])
 }
 
-/// One axis of a plan: the input length (a multiple of `step`, at most the
-/// full-frame input) and the crop `(start, length)` that fills it at the
-/// full frame's scale, centred on the band and kept inside the image.
-fn snap_axis(band: (f64, f64), image_px: u32, full_input_px: u32, step: u32) -> (u32, i32, i32) {
-    let scale = f64::from(full_input_px) / f64::from(image_px.max(1));
+/// One axis of a plan: the input length (a multiple of `step`, at most
+/// what the whole image needs at this scale) and the crop `(start, length)`
+/// that fills it at `factor` times the full frame's scale, centred on the
+/// band and kept inside the image.
+fn snap_axis(
+    band: (f64, f64),
+    image_px: u32,
+    full_input_px: u32,
+    step: u32,
+    factor: f64,
+) -> (u32, i32, i32) {
+    let scale = factor * f64::from(full_input_px) / f64::from(image_px.max(1));
     let step = step.max(1);
+    let whole = ((f64::from(image_px) * scale).ceil().max(1.0) as u32)
+        .div_ceil(step)
+        .saturating_mul(step)
+        .min(full_input_px.max(step));
     let wanted = ((band.1 - band.0) * scale).ceil().max(1.0) as u32;
     let input = wanted
         .div_ceil(step)
         .saturating_mul(step)
-        .min(full_input_px)
-        .max(step.min(full_input_px));
+        .min(whole)
+        .max(step.min(whole));
     let length = ((f64::from(input) / scale).round() as i32).clamp(1, image_px as i32);
     let centre = 0.5 * (band.0 + band.1);
     let start =
@@ -179,13 +207,114 @@ pub fn plan_crop(
 ) -> Option<CropPlan> {
     let [x0, y0, x1, y1] = epipolar_band(rig, config, left_bbox_px)?;
     let step = config.size_step_px;
-    let (in_w, cx, cw) = snap_axis((x0, x1), rig.width_px, full_input_px.0, step);
-    let (in_h, cy, ch) = snap_axis((y0, y1), rig.height_px, full_input_px.1, step);
+    let (in_w, cx, cw) = snap_axis((x0, x1), rig.width_px, full_input_px.0, step, 1.0);
+    let (in_h, cy, ch) = snap_axis((y0, y1), rig.height_px, full_input_px.1, step, 1.0);
     let plan = CropPlan {
         rect_px: [cx, cy, cw, ch],
         input_px: (in_w, in_h),
     };
     (plan.area_fraction((rig.width_px, rig.height_px)) <= config.max_area_fraction).then_some(plan)
+}
+
+/// Scale of the tracking crops relative to the full frame's, for a target
+/// at `range_m`: the person's expected image height brought to
+/// `person_input_px` network pixels, between `min_scale` and 1 (never
+/// larger than in a full-frame run).
+pub fn tracking_scale(
+    rig: &PinholeRig,
+    config: &FastPathConfig,
+    full_input_px: (u32, u32),
+    range_m: f64,
+) -> f64 {
+    if !(range_m.is_finite() && range_m > 0.0) {
+        return 1.0;
+    }
+    let full_scale = f64::from(full_input_px.1) / f64::from(rig.height_px.max(1));
+    let person_px = rig.focal_px * config.person_height_m / range_m;
+    let wanted = config.person_input_px / (person_px * full_scale).max(1e-6);
+    if wanted.is_finite() {
+        // Tenths, rounded up: a few scales, so input sizes (and sessions) repeat.
+        ((wanted * 10.0).ceil() / 10.0).clamp(config.min_scale.clamp(0.05, 1.0), 1.0)
+    } else {
+        1.0
+    }
+}
+
+/// Both crops of a tracked pair: the left around `predicted_bbox_px` (the
+/// target's keypoint box in the left view, moved to this frame), the right
+/// on its epipolar band for the tracked `range_m` (within the band of
+/// `range_band_fraction` or 3 `sigma_range_m`, and the range limits). Both
+/// have the same height, width and network input, so they run as one batch
+/// of two. `None` when the box is unusable or the crops would cost about
+/// as much as the full frames (input area above `max_area_fraction` of the
+/// full frame's).
+pub fn plan_tracking(
+    rig: &PinholeRig,
+    config: &FastPathConfig,
+    full_input_px: (u32, u32),
+    predicted_bbox_px: [f32; 4],
+    range_m: f64,
+    sigma_range_m: f64,
+) -> Option<(CropPlan, CropPlan)> {
+    let [x, y, w, h] = predicted_bbox_px.map(f64::from);
+    let finite = [x, y, w, h, range_m, sigma_range_m]
+        .iter()
+        .all(|v| v.is_finite());
+    if !finite || w < 0.0 || h <= 0.0 || range_m <= 0.0 {
+        return None;
+    }
+    let (width, height) = (f64::from(rig.width_px), f64::from(rig.height_px));
+    let margin = config.margin_px + config.track_margin_fraction * h;
+    let left = (
+        (x - margin).max(0.0),
+        (y - margin).max(0.0),
+        (x + w + margin).min(width),
+        (y + h + margin).min(height),
+    );
+    if left.2 - left.0 < 1.0 || left.3 - left.1 < 1.0 {
+        return None;
+    }
+    let spread = (config.range_band_fraction * range_m).max(3.0 * sigma_range_m.max(0.0));
+    let near_m = (range_m - spread).clamp(config.min_range_m, config.max_range_m);
+    let far_m = (range_m + spread).clamp(config.min_range_m, config.max_range_m);
+    let (d_hi, d_lo) = (rig.disparity_px_at(near_m), rig.disparity_px_at(far_m));
+    let right = ((left.0 - d_hi).max(0.0), (left.2 - d_lo).min(width));
+    if right.1 - right.0 < 1.0 {
+        return None;
+    }
+    // One width for both: the wider band, centred on each.
+    let span = (left.2 - left.0).max(right.1 - right.0);
+    let widen = |(a, b): (f64, f64)| {
+        let c = 0.5 * (a + b);
+        (c - span / 2.0, c + span / 2.0)
+    };
+    let factor = tracking_scale(rig, config, full_input_px, range_m);
+    let step = config.size_step_px;
+    let rows = snap_axis(
+        (left.1, left.3),
+        rig.height_px,
+        full_input_px.1,
+        step,
+        factor,
+    );
+    let left_cols = snap_axis(
+        widen((left.0, left.2)),
+        rig.width_px,
+        full_input_px.0,
+        step,
+        factor,
+    );
+    let right_cols = snap_axis(widen(right), rig.width_px, full_input_px.0, step, factor);
+    let plan = |cols: (u32, i32, i32)| CropPlan {
+        rect_px: [cols.1, rows.1, cols.2, rows.2],
+        input_px: (cols.0, rows.0),
+    };
+    let (left_plan, right_plan) = (plan(left_cols), plan(right_cols));
+    let input_area = f64::from(left_plan.input_px.0) * f64::from(left_plan.input_px.1);
+    let full_area = f64::from(full_input_px.0) * f64::from(full_input_px.1);
+    (left_plan.input_px == right_plan.input_px
+        && input_area <= config.max_area_fraction * full_area)
+        .then_some((left_plan, right_plan))
 }
 
 /// Moves keypoints by `(dx, dy)` pixels (crop to image coordinates).
@@ -264,6 +393,24 @@ impl CropDetector {
         plan_crop(rig, &self.config, self.full_input_px, left_bbox_px)
     }
 
+    /// Both tracking crops (see [`plan_tracking`]).
+    pub fn plan_tracking(
+        &self,
+        rig: &PinholeRig,
+        predicted_bbox_px: [f32; 4],
+        range_m: f64,
+        sigma_range_m: f64,
+    ) -> Option<(CropPlan, CropPlan)> {
+        plan_tracking(
+            rig,
+            &self.config,
+            self.full_input_px,
+            predicted_bbox_px,
+            range_m,
+            sigma_range_m,
+        )
+    }
+
     fn pipeline(&mut self, input_px: (u32, u32)) -> Result<&mut PosePipeline, FastPathError> {
         if let Some(i) = self.sessions.iter().position(|(size, _)| *size == input_px) {
             let entry = self.sessions.remove(i);
@@ -284,149 +431,161 @@ impl CropDetector {
 
     /// People in the crop `plan` of `image`, keypoints in `image` pixels.
     pub fn detect(&mut self, image: &Mat, plan: &CropPlan) -> Result<Detection, FastPathError> {
-        let [x, y, w, h] = plan.rect_px;
-        let crop_err = |reason: String| FastPathError::Crop {
-            rect: plan.rect_px,
-            reason,
-        };
-        if x < 0 || y < 0 || w <= 0 || h <= 0 || x + w > image.cols() || y + h > image.rows() {
-            return Err(crop_err(format!(
-                "outside the {}x{} image",
-                image.cols(),
-                image.rows()
-            )));
-        }
-        // The crop's pixels (a few hundred kB: a copy costs well under
-        // 0.1 ms next to the network).
-        let roi = Mat::roi(image, Rect::new(x, y, w, h))
-            .and_then(|roi| roi.try_clone())
-            .map_err(|e| crop_err(e.to_string()))?;
+        let roi = crop_of(image, plan)?;
         let pipeline = self.pipeline(plan.input_px)?;
         let mut detection = pipeline.detect(&roi)?;
-        shift_people(&mut detection.people, x as f32, y as f32);
-        detection.width = image.cols() as usize;
-        detection.height = image.rows() as usize;
+        to_image(&mut detection, image, plan);
         Ok(detection)
+    }
+
+    /// Both crops of a tracked pair as one batch of two (the plans of
+    /// [`plan_tracking`] share their input size), keypoints in each
+    /// image's pixels.
+    pub fn detect_pair(
+        &mut self,
+        (left, left_plan): (&Mat, &CropPlan),
+        (right, right_plan): (&Mat, &CropPlan),
+    ) -> Result<(Detection, Detection), FastPathError> {
+        if left_plan.input_px != right_plan.input_px {
+            return Err(FastPathError::Crop {
+                rect: right_plan.rect_px,
+                reason: format!(
+                    "input {:?} differs from the left crop's {:?}",
+                    right_plan.input_px, left_plan.input_px
+                ),
+            });
+        }
+        let (left_roi, right_roi) = (crop_of(left, left_plan)?, crop_of(right, right_plan)?);
+        let pipeline = self.pipeline(left_plan.input_px)?;
+        let (mut l, mut r) = pipeline.detect_pair(&left_roi, &right_roi)?;
+        to_image(&mut l, left, left_plan);
+        to_image(&mut r, right, right_plan);
+        Ok((l, r))
     }
 }
 
-/// How the right view of a frame was processed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FastOutcome {
-    /// On the crop.
-    Crop(CropPlan),
-    /// At full frame: the target was not identified in the left view.
-    FullNotIdentified,
-    /// At full frame: the band covered most of the frame.
-    FullBandTooWide,
-}
-
-/// [`Perception::measure`] with the right view on the epipolar crop of the
-/// left target; `images` are `(left, right)`, `skew` is the capture skew
-/// (ns) and the target's image velocity (px/s) as `Perception::measure`
-/// takes them. Times go into `timings` the same way (preprocess,
-/// inference and decode summed over both network runs).
-pub fn measure_fast(
-    perception: &mut Perception,
-    crops: &mut CropDetector,
-    template: &Template,
-    (left, right): (&Mat, &Mat),
-    (skew_ns, velocity_px_per_s): (i64, Option<(f64, f64)>),
-    timings: &mut StageTimings,
-) -> Result<(Measured, FastOutcome), FrameError> {
-    let left_detection = perception.pose.detect(left)?;
-    add_pose_times(timings, &left_detection);
-    let start = Instant::now();
-    let left_identity = identify_view(template, left, left_detection.people);
-    timings.identify_ms = ms_since(start);
-
-    let plan = left_identity
-        .decision
-        .best
-        .and_then(|i| left_identity.people.get(i))
-        .and_then(Person::bbox)
-        .map(|bbox| crops.plan(&perception.rig, bbox));
-    let (right_detection, outcome) = match plan {
-        Some(Some(plan)) => match crops.detect(right, &plan) {
-            Ok(detection) => (detection, FastOutcome::Crop(plan)),
-            Err(FastPathError::Pose(err)) => return Err(FrameError::Pose(err)),
-            // A crop OpenCV refuses: the whole view instead.
-            Err(_) => (perception.pose.detect(right)?, FastOutcome::FullBandTooWide),
-        },
-        Some(None) => (perception.pose.detect(right)?, FastOutcome::FullBandTooWide),
-        None => (
-            perception.pose.detect(right)?,
-            FastOutcome::FullNotIdentified,
-        ),
+/// The pixels of `plan`'s rectangle of `image` (a few hundred kB: a copy
+/// costs well under 0.1 ms next to the network).
+fn crop_of(image: &Mat, plan: &CropPlan) -> Result<Mat, FastPathError> {
+    let [x, y, w, h] = plan.rect_px;
+    let crop_err = |reason: String| FastPathError::Crop {
+        rect: plan.rect_px,
+        reason,
     };
-    add_pose_times(timings, &right_detection);
-    let start = Instant::now();
-    let right_identity = identify_view(template, right, right_detection.people);
-    timings.identify_ms += ms_since(start);
+    if x < 0 || y < 0 || w <= 0 || h <= 0 || x + w > image.cols() || y + h > image.rows() {
+        return Err(crop_err(format!(
+            "outside the {}x{} image",
+            image.cols(),
+            image.rows()
+        )));
+    }
+    Mat::roi(image, Rect::new(x, y, w, h))
+        .and_then(|roi| roi.try_clone())
+        .map_err(|e| crop_err(e.to_string()))
+}
 
-    let start = Instant::now();
-    let fusion = fusion_for(template, &perception.fusion);
-    let association = correct_right_view(
-        &right_identity.people,
-        skew_ns,
-        velocity_px_per_s,
-        fusion.max_skew_ms,
-    )
-    .and_then(|(right_people, correction)| {
-        let mut association = fuse_views(
-            &perception.rig,
-            &fusion,
-            &left_identity,
-            &right_people,
-            &right_identity,
-            perception.rectification.as_ref(),
-        )?;
-        // The server's refinement (Perception::refined), on the same images.
-        if fusion.refine.enabled && fusion.method == FusionMethod::Keypoints {
-            for target in &mut association.targets {
-                let (Some(l), Some(r)) = (
-                    left_identity.people.get(target.left_index),
-                    right_identity.people.get(target.right_index),
-                ) else {
-                    continue;
-                };
-                let (r, refined) =
-                    refine_right(left, right, l, r, &fusion.keypoints, &fusion.refine);
-                if refined == 0 {
-                    continue;
-                }
-                let r = shifted(&r, correction.shift_u_px, correction.shift_v_px);
-                let (l, r) = match &perception.rectification {
-                    Some(rect) => (
-                        rect.rectify_people(View::Left, std::slice::from_ref(l)),
-                        rect.rectify_people(View::Right, &[r]),
-                    ),
-                    None => (vec![l.clone()], vec![r]),
-                };
-                if let Ok(m) = fuse_pair(&perception.rig, &fusion, &l[0], &r[0]) {
-                    target.measurement = m;
-                }
+/// Crop pixels back to the whole image's.
+fn to_image(detection: &mut Detection, image: &Mat, plan: &CropPlan) {
+    shift_people(
+        &mut detection.people,
+        plan.rect_px[0] as f32,
+        plan.rect_px[1] as f32,
+    );
+    detection.width = image.cols() as usize;
+    detection.height = image.rows() as usize;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FULL_INPUT: (u32, u32) = (432, 368);
+
+    #[test]
+    fn a_near_target_runs_at_a_smaller_scale_than_a_far_one() {
+        let rig = PinholeRig::paper();
+        let config = FastPathConfig::default();
+        let near = tracking_scale(&rig, &config, FULL_INPUT, 1.5);
+        let far = tracking_scale(&rig, &config, FULL_INPUT, 6.0);
+        assert!(near < far, "{near} vs {far}");
+        assert!((config.min_scale..=1.0).contains(&near));
+        assert_eq!(tracking_scale(&rig, &config, FULL_INPUT, 9.0), 1.0);
+        assert_eq!(tracking_scale(&rig, &config, FULL_INPUT, f64::NAN), 1.0);
+    }
+
+    #[test]
+    fn tracking_crops_share_one_input_and_hold_the_target_in_both_views() {
+        let rig = PinholeRig::paper();
+        let config = FastPathConfig::default();
+        for (range_m, bbox) in [
+            (2.0, [280.0_f32, 40.0, 90.0, 400.0]),
+            (4.0, [300.0, 150.0, 50.0, 200.0]),
+            (6.0, [10.0, 180.0, 30.0, 130.0]),
+        ] {
+            let (left, right) =
+                plan_tracking(&rig, &config, FULL_INPUT, bbox, range_m, 0.05).expect("plans");
+            assert_eq!(left.input_px, right.input_px);
+            assert_eq!(left.input_px.0 % config.size_step_px, 0);
+            assert_eq!(left.input_px.1 % config.size_step_px, 0);
+            for plan in [left, right] {
+                let [x, y, w, h] = plan.rect_px;
+                assert!(x >= 0 && y >= 0 && x + w <= 640 && y + h <= 480, "{plan:?}");
             }
+            // The left box lies in the left crop; the right view's box (the
+            // left one moved by the disparity at the tracked range) in the right crop.
+            let d = rig.disparity_px_at(range_m) as f32;
+            for (plan, dx) in [(left, 0.0), (right, d)] {
+                let [x, y, w, h] = plan.rect_px.map(|v| v as f32);
+                let [bx, by, bw, bh] = bbox;
+                assert!(
+                    x <= (bx - dx).max(0.0) + 1.0 && bx - dx + bw <= x + w + 1.0,
+                    "{range_m}: {plan:?}"
+                );
+                assert!(
+                    y <= by + 1.0 && (by + bh).min(480.0) <= y + h + 1.0,
+                    "{range_m}: {plan:?}"
+                );
+            }
+            // Cheaper than a full frame.
+            assert!(left.input_px.0 * left.input_px.1 < FULL_INPUT.0 * FULL_INPUT.1);
         }
-        Ok(association)
-    });
-    timings.fusion_ms = ms_since(start);
-    Ok((
-        Measured {
-            left: left_identity,
-            right: right_identity,
-            association,
-        },
-        outcome,
-    ))
-}
+    }
 
-fn add_pose_times(timings: &mut StageTimings, detection: &Detection) {
-    timings.preprocess_ms += detection.timing.preprocess_ms as f32;
-    timings.inference_ms += detection.timing.inference_ms as f32;
-    timings.pose_decode_ms += detection.timing.decode_ms as f32;
-}
-
-fn ms_since(start: Instant) -> f32 {
-    (start.elapsed().as_secs_f64() * 1e3) as f32
+    #[test]
+    fn unusable_boxes_and_ranges_have_no_tracking_plan() {
+        let rig = PinholeRig::paper();
+        let config = FastPathConfig::default();
+        let bbox = [300.0_f32, 100.0, 60.0, 200.0];
+        assert!(plan_tracking(
+            &rig,
+            &config,
+            FULL_INPUT,
+            [f32::NAN, 0.0, 1.0, 1.0],
+            2.0,
+            0.1
+        )
+        .is_none());
+        assert!(plan_tracking(&rig, &config, FULL_INPUT, bbox, f64::NAN, 0.1).is_none());
+        assert!(plan_tracking(&rig, &config, FULL_INPUT, bbox, -1.0, 0.1).is_none());
+        assert!(plan_tracking(
+            &rig,
+            &config,
+            FULL_INPUT,
+            [300.0, 100.0, 60.0, 0.0],
+            2.0,
+            0.1
+        )
+        .is_none());
+        // A very uncertain range needs the whole disparity range: as wide
+        // as the frame at full scale, so no crop.
+        assert!(plan_tracking(
+            &rig,
+            &config,
+            FULL_INPUT,
+            [250.0, 0.0, 300.0, 480.0],
+            8.0,
+            5.0
+        )
+        .is_none());
+    }
 }

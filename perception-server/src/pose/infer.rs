@@ -28,7 +28,7 @@ use ort::value::{TensorRef, ValueType};
 use serde::{Deserialize, Serialize};
 use sf_shared::config::{check_range, ConfigError, Validate};
 
-use super::model::{ColorOrder, ModelConfig, ModelDescription, TensorInfo};
+use super::model::{ColorOrder, ModelConfig, ModelDescription, Precision, TensorInfo};
 use super::{Keypoint, Person, PoseMaps, TensorLayout};
 
 /// Environment variable that names the ONNX Runtime library (ort's convention).
@@ -292,11 +292,25 @@ impl PoseNet {
             &dirs,
         )?;
         let description = model.description();
-        let model_path = resolve_model(
-            model.path.as_deref(),
-            model.preset.default_file_name(),
-            &dirs,
-        )?;
+        let int8 = match (model.precision, model.path.as_deref()) {
+            (Precision::Int8, None) => model.preset.int8_file_name(),
+            _ => None,
+        };
+        let model_path = match int8.map(|name| resolve_model(None, name, &dirs)) {
+            Some(Ok(path)) => path,
+            found => {
+                if found.is_some() {
+                    tracing::warn!(
+                        "no int8 model in models/ (deploy/setup.sh makes it); running the float model"
+                    );
+                }
+                resolve_model(
+                    model.path.as_deref(),
+                    model.preset.default_file_name(),
+                    &dirs,
+                )?
+            }
+        };
         Self::load(&library, &model_path, description, runtime)
     }
 

@@ -10,6 +10,7 @@
 //! with pixel `i` covering `[i, i+1)`. The inference side maps them back to
 //! original-image pixels, undoing the resize exactly.
 
+pub mod agreement;
 pub mod decode;
 pub mod infer;
 pub mod layout;

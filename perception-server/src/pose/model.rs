@@ -285,6 +285,18 @@ fn check_tensor(what: &str, info: &TensorInfo, expected: &[usize; 4], problems: 
     }
 }
 
+/// Which of a preset's model files runs when no `path` is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// The converted float32 model.
+    Float,
+    /// The int8 (QDQ) model `deploy/setup.sh` quantizes from it, where the
+    /// preset has one (docs/pose.md: speed and keypoint agreement); the
+    /// float model when that file is missing.
+    Int8,
+}
+
 /// Provisional model choice in the node's config: a preset, the model file,
 /// and optional overrides of single description fields.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -294,6 +306,8 @@ pub struct ModelConfig {
     pub preset: Preset,
     /// ONNX model file; `None`: the preset's default file in `models/`.
     pub path: Option<PathBuf>,
+    /// Without `path`: the float or the int8 file of the preset.
+    pub precision: Precision,
     /// Overrides [`ModelDescription::input_name`].
     pub input_name: Option<String>,
     /// Overrides [`ModelDescription::output_name`].
@@ -321,6 +335,7 @@ impl Default for ModelConfig {
         Self {
             preset: Preset::MobilenetThin,
             path: None,
+            precision: DEFAULT_PRECISION,
             input_name: None,
             output_name: None,
             input_layout: None,
@@ -335,7 +350,18 @@ impl Default for ModelConfig {
     }
 }
 
+/// The default [`ModelConfig::precision`].
+pub const DEFAULT_PRECISION: Precision = Precision::Float;
+
 impl Preset {
+    /// File name of the preset's int8 model under `models/`, if setup makes one.
+    pub fn int8_file_name(self) -> Option<&'static str> {
+        match self {
+            Preset::MobilenetThin => Some("openpose-mobilenet-thin-int8.onnx"),
+            Preset::CmuCoco | Preset::CmuBody25 => None,
+        }
+    }
+
     /// File name of the preset's model under `models/`.
     pub fn default_file_name(self) -> &'static str {
         match self {

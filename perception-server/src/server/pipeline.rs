@@ -21,14 +21,15 @@ use sf_shared::wire::{
 };
 
 use crate::calib::Rectification;
-use crate::fastpath::{self, CropDetector, FastOutcome};
+use crate::fastpath::{CropDetector, CropPlan, FastPathError};
 use crate::fusion::refine::refine_right;
 use crate::fusion::skew::{correct_right_view, shifted, ImageMotion, SkewStats};
 use crate::fusion::{
     associate, fuse_pair, Association, Candidate, FusionConfig, FusionError, FusionMethod, View,
 };
 use crate::ident::{self, Decision, Descriptor, IdentConfig, PartIndices, PersonChoice, Template};
-use crate::pose::pipeline::{PoseError, PosePipeline};
+use crate::pose::layout::BodyLayout;
+use crate::pose::pipeline::{Detection, PoseError, PosePipeline};
 use crate::pose::Person;
 use crate::track::{no_track, FrameObservations, Observation, TrackConfig, Tracker};
 
@@ -210,6 +211,35 @@ fn centre_px(person: &Person) -> Option<(f64, f64)> {
     Some((f64::from(x + w / 2.0), f64::from(y + h / 2.0)))
 }
 
+fn add_pose_times(timings: &mut StageTimings, detection: &Detection) {
+    timings.preprocess_ms += detection.timing.preprocess_ms as f32;
+    timings.inference_ms += detection.timing.inference_ms as f32;
+    timings.pose_decode_ms += detection.timing.decode_ms as f32;
+}
+
+/// Decodes both JPEGs of a pair, the right one on a second thread: the two
+/// decodes are independent and the machine has two cores.
+pub fn decode_pair(left: &[u8], right: &[u8], sequence: u64) -> Result<(Mat, Mat), FrameError> {
+    std::thread::scope(|scope| {
+        let worker = std::thread::Builder::new()
+            .name("jpeg-right".into())
+            .spawn_scoped(scope, || decode_jpeg(right, View::Right, sequence));
+        let left = decode_jpeg(left, View::Left, sequence);
+        let right = match worker {
+            Ok(handle) => handle.join().unwrap_or_else(|_| {
+                Err(FrameError::BadJpeg {
+                    view: View::Right,
+                    sequence,
+                    reason: "the decoding thread panicked".into(),
+                })
+            }),
+            // No thread to be had: decode here.
+            Err(_) => decode_jpeg(right, View::Right, sequence),
+        };
+        Ok((left?, right?))
+    })
+}
+
 fn ms_since(start: Instant) -> f32 {
     (start.elapsed().as_secs_f64() * 1e3) as f32
 }
@@ -251,9 +281,11 @@ pub struct RobotState {
     pub last_people: Vec<Person>,
     /// Which of `last_people` the tracker took as the target, if any.
     pub last_target: Option<usize>,
-    /// How the fast path ran the right view of the last frame (`None` when
-    /// the fast path is off or the frame was not measured).
-    pub last_fast_outcome: Option<FastOutcome>,
+    /// How the network ran on the last frame (`None` when it did not run:
+    /// no template, or the frame was refused).
+    pub last_pass: Option<PairPass>,
+    /// Pairs since the last full-frame look (tracking crops count up).
+    pub pairs_since_full_look: u32,
     /// The last estimate published.
     pub last_estimate: Option<TargetEstimate>,
 }
@@ -273,7 +305,8 @@ impl RobotState {
             last_left: None,
             last_people: Vec::new(),
             last_target: None,
-            last_fast_outcome: None,
+            last_pass: None,
+            pairs_since_full_look: 0,
             last_estimate: None,
         };
         if let Some(path) = state.template_path.clone() {
@@ -322,26 +355,213 @@ pub struct EnrolReply {
     pub error: Option<String>,
 }
 
-/// The heavy, shared part: the network, the rig, the settings.
+/// How the right view runs when the left one runs at full frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RightView {
+    /// Both views at full frame, one batch of two.
+    FullFrame,
+    /// The right view on the epipolar band of the target found in the left
+    /// one (the full view when it is not found there): `fastpath::plan_crop`.
+    EpipolarCrop,
+}
+
+/// What the per-pair path runs the network on (`[server] fast_path`;
+/// docs/performance.md has the measurements behind the defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairStrategy {
+    /// The right view's strategy on full-frame looks.
+    pub right_view: RightView,
+    /// While the target is tracked, both views on crops around it (the
+    /// left around its predicted box, the right on its band for the
+    /// tracked range): `fastpath::plan_tracking`.
+    pub track_crops: bool,
+    /// A full-frame look at least once in this many pairs while tracking
+    /// crops run, so a person entering or crossing is seen (5: three looks
+    /// a second at 15 Hz).
+    pub full_look_every: u32,
+    /// A tracked range less certain than this (one sigma, metres) gets a
+    /// full-frame look.
+    pub max_track_sigma_m: f64,
+}
+
+impl PairStrategy {
+    /// Both views at full frame on every pair (no crops).
+    pub fn full_frame() -> Self {
+        Self {
+            right_view: RightView::FullFrame,
+            track_crops: false,
+            full_look_every: 1,
+            max_track_sigma_m: 0.0,
+        }
+    }
+}
+
+impl Default for PairStrategy {
+    fn default() -> Self {
+        Self {
+            right_view: RightView::EpipolarCrop,
+            track_crops: true,
+            full_look_every: 5,
+            max_track_sigma_m: 0.25,
+        }
+    }
+}
+
+/// Why a pair ran with the left view at full frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FullLook {
+    /// Tracking crops are off.
+    Off,
+    /// No confirmed track (acquiring, lost, no template yet).
+    NoTrack,
+    /// The last estimate was ambiguous (look-alikes).
+    Ambiguous,
+    /// The tracked range is too uncertain.
+    Uncertain,
+    /// The fixed interval came round.
+    Interval,
+    /// No usable crop (no box of the target, or crops as large as the frame).
+    NoCrop,
+}
+
+impl FullLook {
+    /// The telemetry counter of this reason.
+    pub fn counter(self) -> &'static str {
+        match self {
+            FullLook::Off => "full_look_off",
+            FullLook::NoTrack => "full_look_no_track",
+            FullLook::Ambiguous => "full_look_ambiguous",
+            FullLook::Uncertain => "full_look_uncertain",
+            FullLook::Interval => "full_look_interval",
+            FullLook::NoCrop => "full_look_no_crop",
+        }
+    }
+}
+
+/// How the network ran on one pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PairPass {
+    /// Left view at full frame; the right view on its epipolar band
+    /// (`Some`) or at full frame (`None`; with [`RightView::FullFrame`]
+    /// both as one batch of two).
+    FullLook {
+        /// Why the left view ran at full frame.
+        why: FullLook,
+        /// The right view's crop, if it ran on one.
+        right: Option<CropPlan>,
+    },
+    /// Both views on tracking crops, one batch of two.
+    Tracking {
+        /// The left view's crop.
+        left: CropPlan,
+        /// The right view's crop.
+        right: CropPlan,
+    },
+}
+
+/// Whether the next pair may run on tracking crops (`Ok`), or why the left
+/// view needs a full-frame look: pure, from the last published estimate
+/// and the pairs since the last look.
+pub fn choose_look(
+    strategy: &PairStrategy,
+    last: Option<&TargetEstimate>,
+    pairs_since_full_look: u32,
+) -> Result<(), FullLook> {
+    if !strategy.track_crops {
+        return Err(FullLook::Off);
+    }
+    let Some(last) = last.filter(|e| e.state == TrackState::Tracking) else {
+        return Err(FullLook::NoTrack);
+    };
+    if last.ambiguous {
+        return Err(FullLook::Ambiguous);
+    }
+    if !(last.sigma_range_m <= strategy.max_track_sigma_m) || !last.range_m.is_finite() {
+        return Err(FullLook::Uncertain);
+    }
+    if pairs_since_full_look.saturating_add(1) >= strategy.full_look_every.max(1) {
+        return Err(FullLook::Interval);
+    }
+    Ok(())
+}
+
+/// The heavy, shared part: the network, the crop sessions, the rig, the
+/// settings. Built with [`Perception::new`], crops added with
+/// [`Perception::with_crops`].
 #[derive(Debug)]
 pub struct Perception {
-    /// The pose pipeline.
-    pub pose: PosePipeline,
-    /// The rig fusion measures with (the rectified one with a calibration).
-    pub rig: PinholeRig,
-    /// Keypoint rectification, with a calibration.
-    pub rectification: Option<Rectification>,
-    /// Fusion settings (thresholds come from each template).
-    pub fusion: FusionConfig,
-    /// Identification settings for enrolment.
-    pub ident: IdentConfig,
-    /// The fast path (`[server] fast_path`): the right view runs on a crop
-    /// around the epipolar band of the left target, the full view when the
-    /// target is not found on the left (docs/performance.md).
-    pub fast_path: Option<CropDetector>,
+    pose: PosePipeline,
+    rig: PinholeRig,
+    rectification: Option<Rectification>,
+    fusion: FusionConfig,
+    ident: IdentConfig,
+    crops: Option<CropDetector>,
+    strategy: PairStrategy,
 }
 
 impl Perception {
+    /// Both views at full frame on every pair (no crop sessions).
+    pub fn new(
+        pose: PosePipeline,
+        rig: PinholeRig,
+        rectification: Option<Rectification>,
+        fusion: FusionConfig,
+        ident: IdentConfig,
+    ) -> Self {
+        Self {
+            pose,
+            rig,
+            rectification,
+            fusion,
+            ident,
+            crops: None,
+            strategy: PairStrategy::full_frame(),
+        }
+    }
+
+    /// With crop sessions and the strategy that uses them.
+    pub fn with_crops(mut self, crops: CropDetector, strategy: PairStrategy) -> Self {
+        self.crops = Some(crops);
+        self.strategy = strategy;
+        self
+    }
+
+    /// The strategy in force.
+    pub fn strategy(&self) -> &PairStrategy {
+        &self.strategy
+    }
+
+    /// Changes the strategy (the bench alternates them); crop strategies
+    /// need crop sessions, so without them this stays full frame.
+    pub fn set_strategy(&mut self, strategy: PairStrategy) {
+        if self.crops.is_some() {
+            self.strategy = strategy;
+        }
+    }
+
+    /// The rig fusion measures with (the rectified one with a calibration).
+    pub fn rig(&self) -> &PinholeRig {
+        &self.rig
+    }
+
+    /// The full-frame pose pipeline (enrolment, the `detect` view of a frame).
+    pub fn pose_mut(&mut self) -> &mut PosePipeline {
+        &mut self.pose
+    }
+
+    /// The body layout keypoints come in (the preview draws its limbs).
+    pub fn layout(&self) -> &BodyLayout {
+        self.pose.layout()
+    }
+
+    /// Input sizes with a live crop session.
+    pub fn crop_session_sizes(&self) -> Vec<(u32, u32)> {
+        self.crops
+            .as_ref()
+            .map(CropDetector::session_sizes)
+            .unwrap_or_default()
+    }
+
     /// Processes one complete stereo pair of `robot`: the estimate to publish.
     pub fn process(
         &mut self,
@@ -364,8 +584,7 @@ impl Perception {
         // than the rig's (docs/transport.md).
         super::jpeg_guard::check_view(left_jpeg, View::Left, frame.sequence, &self.rig)?;
         super::jpeg_guard::check_view(right_jpeg, View::Right, frame.sequence, &self.rig)?;
-        let left = decode_jpeg(left_jpeg, View::Left, frame.sequence)?;
-        let right = decode_jpeg(right_jpeg, View::Right, frame.sequence)?;
+        let (left, right) = decode_pair(left_jpeg, right_jpeg, frame.sequence)?;
         for (view, image) in [(View::Left, &left), (View::Right, &right)] {
             if image.cols() != self.rig.width_px as i32 || image.rows() != self.rig.height_px as i32
             {
@@ -384,7 +603,7 @@ impl Perception {
         robot.skew.record(skew_ns);
         let capture_ns = frame.capture_ns();
 
-        robot.last_fast_outcome = None;
+        robot.last_pass = None;
         let Some(template) = robot.template.as_ref() else {
             robot.last_left = Some((frame.sequence, left));
             robot.last_people.clear();
@@ -400,23 +619,38 @@ impl Perception {
         };
 
         let velocity = robot.motion.velocity_px_per_s(capture_ns);
-        let measured = match self.fast_path.take() {
-            Some(mut crops) => {
-                let result = fastpath::measure_fast(
-                    self,
-                    &mut crops,
-                    template,
-                    (&left, &right),
-                    (skew_ns, velocity),
-                    &mut timings,
-                );
-                self.fast_path = Some(crops);
-                let (measured, outcome) = result?;
-                robot.last_fast_outcome = Some(outcome);
-                measured
+        let look = choose_look(
+            &self.strategy,
+            robot.last_estimate.as_ref(),
+            robot.pairs_since_full_look,
+        )
+        .and_then(|()| {
+            self.tracking_plan(robot, capture_ns, velocity)
+                .ok_or(FullLook::NoCrop)
+        });
+        let (measured, pass) = self.measure_pass(
+            template,
+            (&left, &right),
+            (skew_ns, velocity),
+            look,
+            &mut timings,
+        )?;
+        match pass {
+            PairPass::Tracking { .. } => {
+                robot.pairs_since_full_look = robot.pairs_since_full_look.saturating_add(1);
+                robot.count("pairs_tracking_crops");
             }
-            None => self.measure(template, &left, &right, skew_ns, velocity, &mut timings)?,
-        };
+            PairPass::FullLook { why, right } => {
+                robot.pairs_since_full_look = 0;
+                robot.count("pairs_full_look");
+                robot.count(why.counter());
+                robot.count(match right {
+                    Some(_) => "right_view_crop",
+                    None => "right_view_full",
+                });
+            }
+        }
+        robot.last_pass = Some(pass);
         let (left_identity, association) = (measured.left, measured.association);
 
         let start = Instant::now();
@@ -476,15 +710,148 @@ impl Perception {
         timings: &mut StageTimings,
     ) -> Result<Measured, FrameError> {
         let (left_detection, right_detection) = self.pose.detect_pair(left, right)?;
-        timings.preprocess_ms = left_detection.timing.preprocess_ms as f32;
-        timings.inference_ms = left_detection.timing.inference_ms as f32;
-        timings.pose_decode_ms = left_detection.timing.decode_ms as f32;
-
+        add_pose_times(timings, &left_detection);
         let start = Instant::now();
         let left_identity = identify_view(template, left, left_detection.people);
         let right_identity = identify_view(template, right, right_detection.people);
-        timings.identify_ms = ms_since(start);
+        timings.identify_ms += ms_since(start);
+        Ok(self.fuse_identified(
+            template,
+            (left, right),
+            (left_identity, right_identity),
+            (skew_ns, velocity_px_per_s),
+            timings,
+        ))
+    }
 
+    /// [`Perception::measure`] on the views `look` asks for: `Ok` both on
+    /// their tracking crops (one batch of two), `Err` a full-frame look of
+    /// the left view with the right one by [`PairStrategy::right_view`].
+    /// Times of several network runs are summed.
+    pub fn measure_pass(
+        &mut self,
+        template: &Template,
+        (left, right): (&Mat, &Mat),
+        skew: (i64, Option<(f64, f64)>),
+        look: Result<(CropPlan, CropPlan), FullLook>,
+        timings: &mut StageTimings,
+    ) -> Result<(Measured, PairPass), FrameError> {
+        let why = match look {
+            Ok((left_plan, right_plan)) => {
+                let detected = self
+                    .crops
+                    .as_mut()
+                    .map(|crops| crops.detect_pair((left, &left_plan), (right, &right_plan)));
+                match detected {
+                    Some(Ok((l, r))) => {
+                        add_pose_times(timings, &l);
+                        let start = Instant::now();
+                        let identities = (
+                            identify_view(template, left, l.people),
+                            identify_view(template, right, r.people),
+                        );
+                        timings.identify_ms += ms_since(start);
+                        let measured = self.fuse_identified(
+                            template,
+                            (left, right),
+                            identities,
+                            skew,
+                            timings,
+                        );
+                        let pass = PairPass::Tracking {
+                            left: left_plan,
+                            right: right_plan,
+                        };
+                        return Ok((measured, pass));
+                    }
+                    Some(Err(FastPathError::Pose(err))) => return Err(FrameError::Pose(err)),
+                    // A crop OpenCV refuses, or no sessions: look at all of it.
+                    Some(Err(_)) | None => FullLook::NoCrop,
+                }
+            }
+            Err(why) => why,
+        };
+        let band = self.strategy.right_view == RightView::EpipolarCrop && self.crops.is_some();
+        if !band {
+            let measured = self.measure(template, left, right, skew.0, skew.1, timings)?;
+            return Ok((measured, PairPass::FullLook { why, right: None }));
+        }
+        // Left at full frame; the right on the band of the target found there.
+        let left_detection = self.pose.detect(left)?;
+        add_pose_times(timings, &left_detection);
+        let start = Instant::now();
+        let left_identity = identify_view(template, left, left_detection.people);
+        timings.identify_ms += ms_since(start);
+        let plan = left_identity
+            .decision
+            .best
+            .and_then(|i| left_identity.people.get(i))
+            .and_then(Person::bbox)
+            .and_then(|bbox| self.crops.as_ref().and_then(|c| c.plan(&self.rig, bbox)));
+        let on_crop = match (plan, self.crops.as_mut()) {
+            (Some(plan), Some(crops)) => match crops.detect(right, &plan) {
+                Ok(detection) => Some((detection, plan)),
+                Err(FastPathError::Pose(err)) => return Err(FrameError::Pose(err)),
+                Err(_) => None,
+            },
+            _ => None,
+        };
+        let (right_detection, right_plan): (Detection, Option<CropPlan>) = match on_crop {
+            Some((detection, plan)) => (detection, Some(plan)),
+            None => (self.pose.detect(right)?, None),
+        };
+        add_pose_times(timings, &right_detection);
+        let start = Instant::now();
+        let right_identity = identify_view(template, right, right_detection.people);
+        timings.identify_ms += ms_since(start);
+        let measured = self.fuse_identified(
+            template,
+            (left, right),
+            (left_identity, right_identity),
+            skew,
+            timings,
+        );
+        Ok((
+            measured,
+            PairPass::FullLook {
+                why,
+                right: right_plan,
+            },
+        ))
+    }
+
+    /// The tracking crops for `robot`'s next pair: its target's box in the
+    /// last left view moved by the target's image velocity to this
+    /// capture, at the last estimate's range. `None` without crop
+    /// sessions, a box or a usable plan.
+    fn tracking_plan(
+        &self,
+        robot: &RobotState,
+        capture_ns: u64,
+        velocity_px_per_s: Option<(f64, f64)>,
+    ) -> Option<(CropPlan, CropPlan)> {
+        let crops = self.crops.as_ref()?;
+        let last = robot.last_estimate.as_ref()?;
+        let [x, y, w, h] = robot
+            .last_target
+            .and_then(|i| robot.last_people.get(i))
+            .and_then(Person::bbox)?;
+        let dt_s = (capture_ns.saturating_sub(last.capture_ns) as f64 * 1e-9).min(1.0);
+        let (vx, vy) = velocity_px_per_s.unwrap_or((0.0, 0.0));
+        let predicted = [x + (vx * dt_s) as f32, y + (vy * dt_s) as f32, w, h];
+        crops.plan_tracking(&self.rig, predicted, last.range_m, last.sigma_range_m)
+    }
+
+    /// The common tail of every pass: skew correction of the right view,
+    /// association of the identified views, refinement.
+    fn fuse_identified(
+        &self,
+        template: &Template,
+        images: (&Mat, &Mat),
+        (left_identity, right_identity): (ViewIdentity, ViewIdentity),
+        (skew_ns, velocity_px_per_s): (i64, Option<(f64, f64)>),
+        timings: &mut StageTimings,
+    ) -> Measured {
         let start = Instant::now();
         let fusion = fusion_for(template, &self.fusion);
         let association = correct_right_view(
@@ -504,19 +871,19 @@ impl Perception {
             )?;
             Ok(self.refined(
                 association,
-                (left, right),
+                images,
                 &left_identity.people,
                 &right_identity.people,
                 (correction.shift_u_px, correction.shift_v_px),
                 &fusion,
             ))
         });
-        timings.fusion_ms = ms_since(start);
-        Ok(Measured {
+        timings.fusion_ms += ms_since(start);
+        Measured {
             left: left_identity,
             right: right_identity,
             association,
-        })
+        }
     }
 
     /// Re-measures each associated pair with the right keypoints refined
@@ -729,6 +1096,114 @@ mod tests {
         let jpeg = crate::fusion::composite::encode_jpeg(&image, 90).expect("encode");
         let back = decode_jpeg(&jpeg, View::Left, 1).expect("decode");
         assert_eq!((back.cols(), back.rows(), back.channels()), (64, 48, 3));
+    }
+
+    fn estimate(state: TrackState, ambiguous: bool, sigma_range_m: f64) -> TargetEstimate {
+        TargetEstimate {
+            robot_id: "r".into(),
+            run_id: 1,
+            frame_sequence: 1,
+            capture_ns: 1,
+            state,
+            range_m: 2.0,
+            bearing_rad: 0.0,
+            sigma_range_m,
+            sigma_bearing_rad: 0.01,
+            similarity: 0.9,
+            ambiguous,
+            range_method: RangeMethod::Keypoints,
+            timings: StageTimings::default(),
+        }
+    }
+
+    #[test]
+    fn tracking_crops_run_only_on_a_certain_unambiguous_track_between_looks() {
+        let strategy = PairStrategy::default();
+        let tracked = estimate(TrackState::Tracking, false, 0.05);
+        assert_eq!(choose_look(&strategy, Some(&tracked), 0), Ok(()));
+        assert_eq!(
+            choose_look(&strategy, Some(&tracked), strategy.full_look_every - 2),
+            Ok(())
+        );
+        // The fixed interval: one look in `full_look_every` pairs.
+        assert_eq!(
+            choose_look(&strategy, Some(&tracked), strategy.full_look_every - 1),
+            Err(FullLook::Interval)
+        );
+        assert_eq!(choose_look(&strategy, None, 0), Err(FullLook::NoTrack));
+        for state in [
+            TrackState::Searching,
+            TrackState::Coasting,
+            TrackState::Lost,
+            TrackState::NoTemplate,
+        ] {
+            assert_eq!(
+                choose_look(&strategy, Some(&estimate(state, false, 0.05)), 0),
+                Err(FullLook::NoTrack),
+                "{state:?}"
+            );
+        }
+        assert_eq!(
+            choose_look(
+                &strategy,
+                Some(&estimate(TrackState::Tracking, true, 0.05)),
+                0
+            ),
+            Err(FullLook::Ambiguous)
+        );
+        for sigma in [0.5, f64::NAN] {
+            assert_eq!(
+                choose_look(
+                    &strategy,
+                    Some(&estimate(TrackState::Tracking, false, sigma)),
+                    0
+                ),
+                Err(FullLook::Uncertain)
+            );
+        }
+        assert_eq!(
+            choose_look(&PairStrategy::full_frame(), Some(&tracked), 0),
+            Err(FullLook::Off)
+        );
+        let mut names: Vec<&str> = [
+            FullLook::Off,
+            FullLook::NoTrack,
+            FullLook::Ambiguous,
+            FullLook::Uncertain,
+            FullLook::Interval,
+            FullLook::NoCrop,
+        ]
+        .into_iter()
+        .map(FullLook::counter)
+        .collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), 6);
+    }
+
+    #[test]
+    fn a_pair_decodes_on_two_threads_and_a_bad_half_is_named() {
+        let image = Mat::new_rows_cols_with_default(
+            48,
+            64,
+            opencv::core::CV_8UC3,
+            opencv::core::Scalar::all(90.0),
+        )
+        .expect("mat");
+        let jpeg = crate::fusion::composite::encode_jpeg(&image, 90).expect("encode");
+        let (l, r) = decode_pair(&jpeg, &jpeg, 3).expect("pair");
+        assert_eq!((l.cols(), r.rows()), (64, 48));
+        let err = decode_pair(&jpeg, b"junk", 3).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                FrameError::BadJpeg {
+                    view: View::Right,
+                    ..
+                }
+            ),
+            "{err}"
+        );
     }
 
     #[test]

@@ -55,7 +55,7 @@ use zenoh::{Session, Wait};
 use super::admission::{Admission, Admit};
 use super::config::ServerConfig;
 use super::ownership::Ownership;
-use super::pipeline::{EnrolReply, Perception, RobotState};
+use super::pipeline::{EnrolReply, PairStrategy, Perception, RobotState};
 use crate::calib::{CalibError, StereoCalibration};
 use crate::fastpath::{CropDetector, FastPathConfig, FastPathError};
 use crate::pose::pipeline::{PoseError, PosePipeline};
@@ -678,7 +678,7 @@ impl Worker {
                         let jpeg = served.state.last_left.as_ref().map(|(sequence, image)| {
                             preview::render_jpeg(
                                 image,
-                                &self.perception.pose.layout().pairs,
+                                &self.perception.layout().pairs,
                                 &PreviewScene {
                                     robot_id,
                                     frame_sequence: *sequence,
@@ -928,24 +928,25 @@ pub fn perception(config: &ServerConfig) -> Result<Perception, ServiceError> {
         }
         None => (config.rig.pinhole(), None),
     };
-    let fast_path = if config.server.fast_path {
-        let crop = FastPathConfig {
-            min_range_m: config.fusion.min_range_m,
-            max_range_m: config.fusion.max_range_m,
-            ..FastPathConfig::default()
-        };
-        Some(CropDetector::new(&config.pose, crop)?)
-    } else {
-        None
-    };
-    Ok(Perception {
+    let perception = Perception::new(
         pose,
         rig,
         rectification,
-        fusion: config.fusion.clone(),
-        ident: config.ident.clone(),
-        fast_path,
-    })
+        config.fusion.clone(),
+        config.ident.clone(),
+    );
+    if !config.server.fast_path {
+        return Ok(perception);
+    }
+    // Crops: the right view on its band, and both on tracking crops while
+    // the target is tracked (docs/performance.md).
+    let crop = FastPathConfig {
+        min_range_m: config.fusion.min_range_m,
+        max_range_m: config.fusion.max_range_m,
+        ..FastPathConfig::default()
+    };
+    let crops = CropDetector::new(&config.pose, crop)?;
+    Ok(perception.with_crops(crops, PairStrategy::default()))
 }
 
 /// Runs the server until `shutdown` completes. Must be called inside a

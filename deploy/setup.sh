@@ -228,6 +228,31 @@ EOF
     step_done "extracted bus.jpg and zidane.jpg into test-data/"
 fi
 
+# --- 5b. Optional (SF_INT8=1): an int8 model (ONNX Runtime's quantization tools) ---
+# Quantized from the float model, calibrated on the images above; the stamp
+# holds what it was made from, so a second run skips it. It is not the
+# default: its keypoints agree with the float model's far below the bar
+# (PCK >= 0.95 at 2 % of the image size; perception-server's
+# pose_int8_agreement test measures it), docs/pose.md has the numbers. Off
+# by default so CI does not spend minutes making a model nothing uses.
+step quantize
+INT8_MODEL="$ROOT/models/openpose-mobilenet-thin-int8.onnx"
+int8_stamp() {
+    echo "float=$(sha256_of "$MODEL") script=$(sha256_of "$TOOLS/quantize_pose.py") onnxruntime=$ORT_VERSION"
+}
+if [[ ${SF_INT8:-0} != 1 ]]; then
+    step_done "SF_INT8 not set, no int8 model (not the default: docs/pose.md)"
+elif [[ -f $INT8_MODEL && -f $INT8_MODEL.verified && "$(cat "$INT8_MODEL.verified")" == "$(int8_stamp)" ]]; then
+    step_done "models/openpose-mobilenet-thin-int8.onnx present for this float model and script, skipping"
+else
+    rm -f "$INT8_MODEL" "$INT8_MODEL.verified"
+    logged "$LOGS/pip-quantize.log" "$PY" -m pip install -r "$TOOLS/requirements-quantize.txt"
+    logged "$LOGS/quantize.log" "$PY" "$TOOLS/quantize_pose.py" "$MODEL" "$INT8_MODEL"
+    verify_model "$INT8_MODEL" || fail "the int8 model does not have the expected signature (see $LOGS/verify-onnx.log)"
+    int8_stamp >"$INT8_MODEL.verified"
+    step_done "$(tail -n 1 "$LOGS/quantize.log")"
+fi
+
 # --- 6. Optional: zenoh taps --------------------------------------------------------------
 step zenoh-taps
 taps="$("$PY" -c 'import importlib.metadata as m; print(m.version("eclipse-zenoh"), m.version("zenoh-cli"))' 2>/dev/null || true)"

@@ -192,6 +192,12 @@ pub struct ZenohSettings {
     /// Multicast scouting. Off by default: on a shared robot network it
     /// auto-connects to every zenoh node it finds.
     pub multicast_scouting: bool,
+    /// Opt-in to listen without authentication on an address other than
+    /// loopback (plain `tcp/0.0.0.0:7447`): anyone on that network may then
+    /// drive the robot and read its cameras. Off by default, when such a
+    /// listener is refused (`sf_shared::session`); on, it logs a warning at
+    /// start. The secure layout (mutual TLS, docs/deploy.md) needs no opt-in.
+    pub insecure_open_lan: bool,
 }
 
 impl ZenohSettings {

@@ -100,6 +100,22 @@ fn robot_cn(robot: &str) -> String {
     format!("robot-agent-{robot}")
 }
 
+/// The CA's certificate, in make-certs.sh's `OUT/ca/` (its key stays there).
+fn ca_pem(certs: &Path) -> PathBuf {
+    certs.join("ca/ca.pem")
+}
+
+/// `cn`'s certificate (`ext` "pem") or key ("key") in its node folder
+/// `OUT/<cn>/`; a robot's pair is named robot-agent.{pem,key} there.
+fn node_file(certs: &Path, cn: &str, ext: &str) -> PathBuf {
+    let name = if cn.starts_with("robot-agent-") {
+        "robot-agent"
+    } else {
+        cn
+    };
+    certs.join(cn).join(format!("{name}.{ext}"))
+}
+
 fn secure_config(name: &str) -> zenoh::Config {
     let path = workspace_root().join("deploy/zenoh/secure").join(name);
     zenoh::Config::from_file(&path)
@@ -127,17 +143,17 @@ fn router_config(dir: &Path, certs: &Path, port: u16) -> zenoh::Config {
     set(
         &mut config,
         &format!("{tls}/root_ca_certificate"),
-        &quoted(&certs.join("ca.pem")),
+        &quoted(&ca_pem(certs)),
     );
     set(
         &mut config,
         &format!("{tls}/listen_certificate"),
-        &quoted(&certs.join("router.pem")),
+        &quoted(&node_file(certs, "router", "pem")),
     );
     set(
         &mut config,
         &format!("{tls}/listen_private_key"),
-        &quoted(&certs.join("router.key")),
+        &quoted(&node_file(certs, "router", "key")),
     );
     config
 }
@@ -155,12 +171,12 @@ fn client_config(file: &str, certs: &Path, cn: Option<&str>, port: u16) -> zenoh
     set(
         &mut config,
         &format!("{tls}/root_ca_certificate"),
-        &quoted(&certs.join("ca.pem")),
+        &quoted(&ca_pem(certs)),
     );
     let (cert, key) = match cn {
         Some(cn) => (
-            quoted(&certs.join(format!("{cn}.pem"))),
-            quoted(&certs.join(format!("{cn}.key"))),
+            quoted(&node_file(certs, cn, "pem")),
+            quoted(&node_file(certs, cn, "key")),
         ),
         None => {
             // A plain TLS client: trusts our CA, presents nothing.
@@ -176,6 +192,7 @@ fn client_config(file: &str, certs: &Path, cn: Option<&str>, port: u16) -> zenoh
 fn frame(robot: &str, sequence: u64, jpeg_quality: u8) -> StereoFrame {
     StereoFrame {
         robot_id: robot.into(),
+        run_id: 1,
         sequence,
         left_capture_ns: sequence,
         right_capture_ns: sequence,
@@ -192,11 +209,11 @@ fn frame(robot: &str, sequence: u64, jpeg_quality: u8) -> StereoFrame {
         },
     }
 }
-        run_id: 1,
 
 fn target(robot: &str, sequence: u64, similarity: f64) -> TargetEstimate {
     TargetEstimate {
         robot_id: robot.into(),
+        run_id: 1,
         frame_sequence: sequence,
         capture_ns: sequence,
         state: TrackState::Tracking,
@@ -213,7 +230,6 @@ fn target(robot: &str, sequence: u64, similarity: f64) -> TargetEstimate {
 }
 
 fn command(robot: &str, operator: &str, issued_ns: u64) -> RobotCommand {
-        run_id: 1,
     RobotCommand {
         robot_id: robot.into(),
         operator: operator.into(),
@@ -340,12 +356,12 @@ async fn only_authorised_certificates_exchange_frames_targets_and_commands() {
     set(
         &mut rogue_config,
         &format!("{tls}/connect_certificate"),
-        &quoted(&rogue.join("operator.pem")),
+        &quoted(&node_file(&rogue, "operator", "pem")),
     );
     set(
         &mut rogue_config,
         &format!("{tls}/connect_private_key"),
-        &quoted(&rogue.join("operator.key")),
+        &quoted(&node_file(&rogue, "operator", "key")),
     );
     assert!(
         zenoh::open(rogue_config).await.is_err(),
@@ -574,6 +590,508 @@ async fn only_authorised_certificates_exchange_frames_targets_and_commands() {
         robot,
         router,
     ] {
+        session.close().await.expect("close");
+    }
+}
+
+/// `openssl x509 -text` of a certificate.
+fn certificate_text(cert: &Path) -> String {
+    let output = Command::new("openssl")
+        .args(["x509", "-noout", "-text", "-in"])
+        .arg(cert)
+        .output()
+        .expect("run openssl x509");
+    assert!(output.status.success(), "openssl x509 {}", cert.display());
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+/// `openssl verify -purpose PURPOSE` of `cert` against the CA.
+fn verifies_for(certs: &Path, cert: &Path, purpose: &str) -> bool {
+    Command::new("openssl")
+        .args(["verify", "-purpose", purpose, "-CAfile"])
+        .arg(ca_pem(certs))
+        .arg(cert)
+        .output()
+        .expect("run openssl verify")
+        .status
+        .success()
+}
+
+fn mode_of(path: &Path) -> u32 {
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::metadata(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .permissions()
+        .mode()
+        & 0o777
+}
+
+/// The user every shipped systemd unit runs as.
+fn service_user() -> String {
+    let dir = workspace_root().join("deploy/systemd");
+    let mut users = std::collections::BTreeSet::new();
+    for unit in [
+        "robot-agent.service",
+        "perception-server.service",
+        "zenohd.service",
+    ] {
+        let text = std::fs::read_to_string(dir.join(unit)).expect("read unit");
+        let user = text
+            .lines()
+            .find_map(|l| l.trim().strip_prefix("User="))
+            .unwrap_or_else(|| panic!("{unit} has no User="));
+        users.insert(user.to_string());
+    }
+    assert_eq!(
+        users.len(),
+        1,
+        "the units run as different users: {users:?}"
+    );
+    users.into_iter().next().unwrap_or_default()
+}
+
+/// `runuser -u USER -- cat FILE` succeeds.
+fn readable_by(user: &str, file: &Path) -> bool {
+    Command::new("runuser")
+        .args(["-u", user, "--", "cat"])
+        .arg(file)
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+/// make-certs.sh (issue 17, item 13): only router certificates are server
+/// certificates; every other one is a client certificate without names; every
+/// key is created 0600; no node's folder holds the CA key; install-node.sh
+/// gives the key to the units' service user alone.
+#[test]
+fn make_certs_gives_only_routers_server_certificates_and_keeps_every_key_private() {
+    let dir = TempDir::new();
+    let certs = dir.0.join("tls");
+    // The documented command with its default set of nodes.
+    if make_certs(&certs, &[]).is_none() {
+        return;
+    }
+    let router = node_file(&certs, "router", "pem");
+    let text = certificate_text(&router);
+    assert!(text.contains("TLS Web Server Authentication"), "{text}");
+    assert!(!text.contains("TLS Web Client Authentication"), "{text}");
+    assert!(
+        text.contains("DNS:localhost") && text.contains("IP Address:127.0.0.1"),
+        "{text}"
+    );
+    assert!(verifies_for(&certs, &router, "sslserver"));
+    let clients = [
+        "perception-server",
+        "operator",
+        "operator-console",
+        "robot-agent-p3at-1",
+        "robot-agent-p3at-2",
+    ];
+    for cn in clients {
+        let cert = node_file(&certs, cn, "pem");
+        let text = certificate_text(&cert);
+        assert!(text.contains(&format!("CN = {cn}")), "{cn}: {text}");
+        assert!(
+            text.contains("TLS Web Client Authentication"),
+            "{cn}: {text}"
+        );
+        assert!(
+            !text.contains("Server Authentication") && !text.contains("Subject Alternative Name"),
+            "{cn} could pose as a server: {text}"
+        );
+        assert!(verifies_for(&certs, &cert, "sslclient"), "{cn}");
+        assert!(
+            !verifies_for(&certs, &cert, "sslserver"),
+            "{cn}'s certificate is a valid server certificate"
+        );
+    }
+    // Keys 0600 and folders 0700 from the start; the CA key only in ca/.
+    assert_eq!(mode_of(&certs), 0o700);
+    assert_eq!(mode_of(&certs.join("ca/ca.key")), 0o600);
+    for cn in std::iter::once("router").chain(clients) {
+        let folder = certs.join(cn);
+        assert_eq!(mode_of(&folder), 0o700, "{cn}");
+        assert_eq!(mode_of(&node_file(&certs, cn, "key")), 0o600, "{cn}");
+        let mut files: Vec<String> = std::fs::read_dir(&folder)
+            .expect("node folder")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        files.sort();
+        let name = node_file(&certs, cn, "pem");
+        let stem = name
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or_default()
+            .to_string();
+        let mut expected = vec![
+            "ca.pem".to_string(),
+            format!("{stem}.key"),
+            format!("{stem}.pem"),
+        ];
+        expected.sort();
+        assert_eq!(
+            files, expected,
+            "{cn}'s folder holds more than its node needs"
+        );
+    }
+
+    // install-node.sh: the key belongs to the service user of the shipped
+    // units (its default --owner), mode 0600, and nobody else reads it.
+    let user = service_user();
+    let script = workspace_root().join("deploy/tls/install-node.sh");
+    let text = std::fs::read_to_string(&script).expect("read install-node.sh");
+    assert!(
+        text.lines().any(|l| l.trim() == format!("owner={user}")),
+        "install-node.sh's default owner is not the units' User={user}"
+    );
+    if !Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| o.stdout.starts_with(b"0\n"))
+    {
+        eprintln!("SKIP the install-node.sh part: not root (it chowns)");
+        return;
+    }
+    // `stereo-follow` does not exist on a build machine: `nobody` stands in.
+    let dest = dir.0.join("etc/stereo-follow/tls");
+    let install = |from: &Path| {
+        Command::new("bash")
+            .arg(&script)
+            .arg(from)
+            .arg(&dest)
+            .args(["--owner", "nobody"])
+            .output()
+            .expect("run install-node.sh")
+    };
+    let refused = install(&certs.join("ca"));
+    assert!(
+        !refused.status.success(),
+        "install-node.sh installed the CA's folder"
+    );
+    let output = install(&certs.join("robot-agent-p3at-1"));
+    assert!(
+        output.status.success(),
+        "install-node.sh failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let key = dest.join("robot-agent.key");
+    assert_eq!(mode_of(&key), 0o600);
+    assert!(
+        readable_by("nobody", &key),
+        "the service user cannot read its key"
+    );
+    assert!(!readable_by("daemon", &key), "another user reads the key");
+    assert!(readable_by("nobody", &dest.join("robot-agent.pem")));
+    assert!(!dest.join("ca.key").exists());
+}
+
+/// A client certificate (a robot's, stolen) put on a router: clients refuse
+/// it, because it is no server certificate (issue 17, item 13). The same
+/// client connects to a router with the router's certificate.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stolen_robot_key_cannot_pose_as_the_router() {
+    zenoh::init_log_from_env_or("error");
+    let dir = TempDir::new();
+    let certs: PathBuf = dir.0.join("tls");
+    let robot_a_cn = robot_cn(ROBOT);
+    if make_certs(&certs, &["router", &robot_a_cn, "operator"]).is_none() {
+        return;
+    }
+    let genuine_port = sf_shared::session::free_loopback_port().expect("free port");
+    let genuine = zenoh::open(router_config(&dir.0, &certs, genuine_port))
+        .await
+        .expect("open the genuine router");
+    let client = zenoh::open(client_config(
+        "operator.json5",
+        &certs,
+        Some("operator"),
+        genuine_port,
+    ))
+    .await
+    .expect("the operator connects to the genuine router");
+    client.close().await.expect("close");
+
+    let port = sf_shared::session::free_loopback_port().expect("free port");
+    let mut fake = router_config(&dir.0, &certs, port);
+    let tls = "transport/link/tls";
+    set(
+        &mut fake,
+        &format!("{tls}/listen_certificate"),
+        &quoted(&node_file(&certs, &robot_a_cn, "pem")),
+    );
+    set(
+        &mut fake,
+        &format!("{tls}/listen_private_key"),
+        &quoted(&node_file(&certs, &robot_a_cn, "key")),
+    );
+    let fake = zenoh::open(fake)
+        .await
+        .expect("a router opens with any key pair");
+    let fooled = zenoh::open(client_config(
+        "operator.json5",
+        &certs,
+        Some("operator"),
+        port,
+    ))
+    .await;
+    assert!(
+        fooled.is_err(),
+        "the operator connected to a router presenting robot A's certificate"
+    );
+    fake.close().await.expect("close");
+    genuine.close().await.expect("close");
+}
+
+/// What an installed node's TOML names: `/etc/stereo-follow/zenoh/<file>` is
+/// the shipped `deploy/zenoh/secure/<file>` (docs/deploy.md, "Services").
+/// Returns the node's zenoh settings with that file copied into `dir`,
+/// certificate paths pointing into `node_certs` (the node's make-certs.sh
+/// folder), the router at `localhost:<port>`, and every listener the TOML
+/// names moved to a free port on its own host.
+fn installed_settings(
+    mut settings: sf_shared::config::ZenohSettings,
+    dir: &Path,
+    node_certs: &Path,
+    port: u16,
+) -> sf_shared::config::ZenohSettings {
+    if let Some(file) = settings.config_file.take() {
+        let name = file
+            .strip_prefix("/etc/stereo-follow/zenoh")
+            .unwrap_or_else(|_| panic!("{} is not an installed config", file.display()));
+        let shipped = workspace_root().join("deploy/zenoh/secure").join(name);
+        let text = std::fs::read_to_string(&shipped)
+            .unwrap_or_else(|e| panic!("{}: {e}", shipped.display()));
+        let text = text
+            .replace(
+                "/etc/stereo-follow/tls/",
+                &format!("{}/", node_certs.display()),
+            )
+            .replace("ROUTER_HOST:7447", &format!("localhost:{port}"));
+        let copy = dir.join(format!("{}-{}", port, name.display()));
+        std::fs::write(&copy, text).expect("write the config copy");
+        settings.config_file = Some(copy);
+    }
+    settings.listen = settings
+        .listen
+        .iter()
+        .map(|endpoint| {
+            let (host, _) = endpoint.rsplit_once(':').expect("endpoint with a port");
+            let free = sf_shared::session::free_loopback_port().expect("free port");
+            format!("{host}:{free}")
+        })
+        .collect();
+    settings
+}
+
+/// The endpoint a peer on this machine dials to reach `listener`.
+fn on_loopback(listener: &str) -> (String, String) {
+    let (protocol, rest) = listener.split_once('/').expect("protocol/address");
+    let (_, port) = rest.rsplit_once(':').expect("port");
+    (protocol.to_string(), format!("127.0.0.1:{port}"))
+}
+
+/// Issue 17, item 12: with the shipped default (deploy/config/agent.toml and
+/// server.toml, the secure configs they name, the shipped secure router and
+/// the certificates of the documented `make-certs.sh DIR`), a peer on
+/// loopback without a certificate can neither command robot p3at-1 nor give
+/// it targets nor watch its cameras, over any endpoint the deployment
+/// listens on, as a zenoh client or peer, plain or over TLS, while the robot
+/// and the server exchange frames and targets.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_the_shipped_default_an_unauthenticated_peer_can_neither_command_nor_watch_a_robot() {
+    use perception_server::server::config::ServerConfig;
+    use robot_agent::agent::AgentConfig;
+    use sf_shared::config::ZenohSettings;
+
+    zenoh::init_log_from_env_or("error");
+    let dir = TempDir::new();
+    let certs: PathBuf = dir.0.join("tls");
+    if make_certs(&certs, &[]).is_none() {
+        return;
+    }
+    let root = workspace_root();
+    let agent: AgentConfig = sf_shared::config::load_toml(&root.join("deploy/config/agent.toml"))
+        .expect("deploy/config/agent.toml loads");
+    let server =
+        ServerConfig::load(&root.join("deploy/config/server.toml")).expect("server.toml loads");
+    let robot_id = agent.robot_id.clone();
+    assert!(
+        server.server.robots.contains(&robot_id),
+        "server.toml does not serve {robot_id}"
+    );
+
+    // The shipped secure router, only its paths and port replaced.
+    let port = sf_shared::session::free_loopback_port().expect("free port");
+    let text = std::fs::read_to_string(root.join("deploy/zenoh/secure/router.json5"))
+        .expect("read secure/router.json5")
+        .replace(
+            "/etc/stereo-follow/tls/",
+            &format!("{}/", certs.join("router").display()),
+        )
+        .replace("tls/0.0.0.0:7447", &format!("tls/127.0.0.1:{port}"));
+    let router = zenoh::open(zenoh::Config::from_json5(&text).expect("router config"))
+        .await
+        .expect("open the secure router");
+    let robot_settings = installed_settings(
+        agent.zenoh.clone(),
+        &dir.0,
+        &certs.join(format!("robot-agent-{robot_id}")),
+        port,
+    );
+    let server_settings = installed_settings(
+        server.zenoh.clone(),
+        &dir.0,
+        &certs.join("perception-server"),
+        port,
+    );
+    let robot = sf_shared::session::open(&robot_settings)
+        .await
+        .expect("the robot opens its session with the shipped settings");
+    let server_session = sf_shared::session::open(&server_settings)
+        .await
+        .expect("the server opens its session with the shipped settings");
+
+    // Every endpoint the deployment listens on, as a neighbour dials it.
+    let mut listeners = vec![format!("tls/127.0.0.1:{port}")];
+    listeners.extend(robot_settings.listen.iter().cloned());
+    listeners.extend(server_settings.listen.iter().cloned());
+    let mut attackers = Vec::new();
+    for listener in &listeners {
+        let (_, address) = on_loopback(listener);
+        for mode in ["client", "peer"] {
+            for protocol in ["tcp", "tls"] {
+                let mut config = sf_shared::session::zenoh_config(&ZenohSettings {
+                    mode: Some(mode.into()),
+                    connect: vec![format!("{protocol}/{address}")],
+                    ..ZenohSettings::default()
+                })
+                .expect("attacker config");
+                // TLS that trusts our CA, without a certificate of its own.
+                set(
+                    &mut config,
+                    "transport/link/tls/root_ca_certificate",
+                    &quoted(&ca_pem(&certs)),
+                );
+                if let Ok(session) = zenoh::open(config).await {
+                    attackers.push(session);
+                }
+            }
+        }
+    }
+    eprintln!(
+        "listeners {listeners:?}: {} attacker sessions opened (peers open unconnected)",
+        attackers.len()
+    );
+
+    let keys = RobotKeys::new(&robot_id).expect("robot id");
+    let (attacker_cmds_at_robot, t1) =
+        count::<RobotCommand>(&robot, &keys.cmd(), |c| c.operator == "attacker").await;
+    let (attacker_targets_at_robot, t2) =
+        count::<TargetEstimate>(&robot, &keys.target(), |t| t.similarity == 0.0).await;
+    let (server_targets_at_robot, t3) =
+        count::<TargetEstimate>(&robot, &keys.target(), |t| t.similarity == 1.0).await;
+    let (frames_at_server, t4) =
+        count::<StereoFrame>(&server_session, &keys.stereo(), |_| true).await;
+    let mut attacker_ears = Vec::new();
+    let mut attacker_cmds = Vec::new();
+    let mut attacker_targets = Vec::new();
+    for session in &attackers {
+        attacker_ears.push(
+            session
+                .declare_subscriber(keys.stereo())
+                .await
+                .expect("attacker subscribes"),
+        );
+        attacker_cmds.push(
+            StreamPublisher::<RobotCommand>::declare(session, &keys.cmd())
+                .await
+                .expect("attacker cmd stream"),
+        );
+        attacker_targets.push(
+            StreamPublisher::<TargetEstimate>::declare(session, &keys.target())
+                .await
+                .expect("attacker target stream"),
+        );
+    }
+    let mut frames = StreamPublisher::<StereoFrame>::declare(&robot, &keys.stereo())
+        .await
+        .expect("robot stereo stream");
+    let mut targets = StreamPublisher::<TargetEstimate>::declare(&server_session, &keys.target())
+        .await
+        .expect("server target stream");
+
+    let start = Instant::now();
+    let mut sequence = 0u64;
+    while frames_at_server.load(Ordering::Relaxed) < 10
+        || server_targets_at_robot.load(Ordering::Relaxed) < 10
+    {
+        assert!(
+            start.elapsed() < DEADLINE,
+            "the shipped default does not carry the robot's own traffic: server {} frames, robot {} targets",
+            frames_at_server.load(Ordering::Relaxed),
+            server_targets_at_robot.load(Ordering::Relaxed),
+        );
+        sequence += 1;
+        for publisher in &mut attacker_cmds {
+            let _ = publisher
+                .put(&command(&robot_id, "attacker", sequence))
+                .await;
+        }
+        for publisher in &mut attacker_targets {
+            let _ = publisher.put(&target(&robot_id, sequence, 0.0)).await;
+        }
+        frames
+            .put(&frame(&robot_id, sequence, 80))
+            .await
+            .expect("frame put");
+        targets
+            .put(&target(&robot_id, sequence, 1.0))
+            .await
+            .expect("target put");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // The denied traffic once more, then one allowed message behind it.
+    for publisher in &mut attacker_cmds {
+        let _ = publisher.put(&command(&robot_id, "attacker", 0)).await;
+    }
+    let before = server_targets_at_robot.load(Ordering::Relaxed);
+    targets
+        .put(&target(&robot_id, 0, 1.0))
+        .await
+        .expect("target put");
+    arrives(&server_targets_at_robot, before, "last server target").await;
+
+    let seen: usize = attacker_ears.iter().map(|ears| drain(ears).len()).sum();
+    eprintln!(
+        "shipped default: {sequence} rounds; robot got {} server / {} attacker targets, {} attacker commands; server {} frames; attackers saw {seen} frames",
+        server_targets_at_robot.load(Ordering::Relaxed),
+        attacker_targets_at_robot.load(Ordering::Relaxed),
+        attacker_cmds_at_robot.load(Ordering::Relaxed),
+        frames_at_server.load(Ordering::Relaxed),
+    );
+    assert_eq!(
+        attacker_cmds_at_robot.load(Ordering::Relaxed),
+        0,
+        "an unauthenticated peer commanded the robot"
+    );
+    assert_eq!(
+        attacker_targets_at_robot.load(Ordering::Relaxed),
+        0,
+        "an unauthenticated peer gave the robot targets"
+    );
+    assert_eq!(
+        seen, 0,
+        "an unauthenticated peer watched the robot's cameras"
+    );
+
+    for task in [t1, t2, t3, t4] {
+        task.abort();
+    }
+    drop(attacker_ears);
+    for session in attackers {
+        session.close().await.expect("close");
+    }
+    for session in [server_session, robot, router] {
         session.close().await.expect("close");
     }
 }

@@ -15,10 +15,21 @@
 # their json/ mirrors) and its own liveliness token, and receives only its own
 # targets and commands. So one robot's certificate cannot drive or blind
 # another robot. Servers and operators keep role certificates (CN
-# `perception-server`, `operator`) valid for every robot.
+# `perception-server`, `operator`, `operator-console`: the ROLES list below)
+# valid for every robot.
 set -euo pipefail
 
 die() { echo "make-acl: $*" >&2; exit 2; }
+
+# Role-wide certificates (one CN for every robot), each with the rules it
+# gets beside "declarations" and "subscribe". A new kind of node is one line
+# here (its certificate: deploy/tls/make-certs.sh DIR <CN>).
+ROLES=(
+  "perception-server server-publishes server-alive server-receives"
+  "operator operator-commands operator-sees-everything"
+  # The browser console (issue 18): sends commands, sees everything, as an operator.
+  "operator-console operator-commands operator-sees-everything"
+)
 
 out=""
 robots=()
@@ -47,6 +58,7 @@ cat <<EOF
 //                      receives its own targets and commands
 //   perception-server  publishes targets, previews, telemetry; receives frames, status, commands
 //   operator           publishes commands (bincode or JSON); receives everything (taps, Foxglove)
+//   operator-console   the browser console's node: as operator
 // Anything else - another CN signed by our CA, a robot id not listed here -
 // is denied every put; a client without a certificate signed by our CA
 // fails the TLS handshake.
@@ -60,6 +72,10 @@ cat <<EOF
   scouting: { multicast: { enabled: false } },
   transport: {
     link: {
+      // Reassemble at most 4 MiB per message (sf_shared::session::MAX_MESSAGE_BYTES:
+      // a stereo pair is 0.05-1.2 MB; zenoh's default, 1 GiB, lets any peer make
+      // this node buffer a gigabyte). Larger messages are dropped, the link stays.
+      rx: { buffer_size: 65535, max_message_size: 4194304 },
       tls: {
         root_ca_certificate: "/etc/stereo-follow/tls/ca.pem",
         listen_certificate: "/etc/stereo-follow/tls/router.pem",
@@ -161,18 +177,24 @@ EOF
 for r in "${robots[@]}"; do
   echo "      { id: \"robot-$r\", cert_common_names: [\"robot-agent-$r\"] },"
 done
+for role in "${ROLES[@]}"; do
+  read -r cn rules <<<"$role"
+  echo "      { id: \"$cn\", cert_common_names: [\"$cn\"] },"
+done
 cat <<EOF
-      { id: "servers", cert_common_names: ["perception-server"] },
-      { id: "operators", cert_common_names: ["operator"] },
     ],
     policies: [
 EOF
 for r in "${robots[@]}"; do
   echo "      { id: \"robot-$r\", subjects: [\"robot-$r\"], rules: [\"declarations\", \"subscribe\", \"robot-$r-publishes\", \"robot-$r-alive\", \"robot-$r-receives\"] },"
 done
+for role in "${ROLES[@]}"; do
+  read -r cn rules <<<"$role"
+  list="\"declarations\", \"subscribe\""
+  for rule in $rules; do list="$list, \"$rule\""; done
+  echo "      { id: \"$cn\", subjects: [\"$cn\"], rules: [$list] },"
+done
 cat <<EOF
-      { id: "server", subjects: ["servers"], rules: ["declarations", "subscribe", "server-publishes", "server-alive", "server-receives"] },
-      { id: "operator", subjects: ["operators"], rules: ["declarations", "subscribe", "operator-commands", "operator-sees-everything"] },
     ],
   },
 }

@@ -4,6 +4,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::time::{Duration, Instant};
 
+use sf_shared::log_limit::{LogLimiter, DEFAULT_INTERVAL};
 use sf_shared::publish::{declare_alive, PublishError, StreamPublisher};
 use sf_shared::tap::{decode_command, CommandForm};
 use sf_shared::wire::{
@@ -151,6 +152,14 @@ struct Loop<'a> {
     follow_when_answered: bool,
 }
 
+// Warnings anyone who may publish can trigger: one line per 5 s each, with
+// the count held back (`suppressed`); the counters count every one.
+static COMMAND_UNDECODABLE_LOG: LogLimiter = LogLimiter::new(DEFAULT_INTERVAL);
+static COMMAND_FOREIGN_LOG: LogLimiter = LogLimiter::new(DEFAULT_INTERVAL);
+static COMMAND_STALE_LOG: LogLimiter = LogLimiter::new(DEFAULT_INTERVAL);
+static COMMAND_REFUSED_LOG: LogLimiter = LogLimiter::new(DEFAULT_INTERVAL);
+static ESTIMATE_UNDECODABLE_LOG: LogLimiter = LogLimiter::new(DEFAULT_INTERVAL);
+
 impl Loop<'_> {
     fn on_command_sample(&mut self, sample: &Sample) {
         // Our tools send the bincode envelope; generic ones (`zenoh put`) JSON.
@@ -164,17 +173,26 @@ impl Loop<'_> {
             }
             Err(err) => {
                 self.counters.bump("commands_undecodable");
-                tracing::warn!("ignoring a payload on {}: {err}", sample.key_expr());
+                if let Some(suppressed) = COMMAND_UNDECODABLE_LOG.allow() {
+                    tracing::warn!(
+                        suppressed,
+                        "ignoring a payload on {}: {err}",
+                        sample.key_expr()
+                    );
+                }
                 return;
             }
         };
         if command.robot_id != self.robot_id {
             self.counters.bump("commands_foreign");
-            tracing::warn!(
-                "ignoring a command for robot {:?} (this is {:?})",
-                command.robot_id,
-                self.robot_id
-            );
+            if let Some(suppressed) = COMMAND_FOREIGN_LOG.allow() {
+                tracing::warn!(
+                    suppressed,
+                    "ignoring a command for robot {:?} (this is {:?})",
+                    command.robot_id,
+                    self.robot_id
+                );
+            }
             return;
         }
         let wall_ns = self.clock.command_wall_ns();
@@ -185,11 +203,14 @@ impl Loop<'_> {
             self.cfg.agent.max_command_age_s,
         ) {
             self.counters.bump("commands_stale");
-            tracing::warn!(
-                "{:?} from {:?}: refused: {why}",
-                command.action,
-                command.operator
-            );
+            if let Some(suppressed) = COMMAND_STALE_LOG.allow() {
+                tracing::warn!(
+                    suppressed,
+                    "{:?} from {:?}: refused: {why}",
+                    command.action,
+                    command.operator
+                );
+            }
             return;
         }
         self.apply_command_at(&command.action, &command.operator, Some(command.issued_ns));
@@ -215,7 +236,9 @@ impl Loop<'_> {
             }
             CommandOutcome::Refused(why) => {
                 self.counters.bump("commands_refused");
-                tracing::warn!("{action:?} from {operator:?}: refused: {why}");
+                if let Some(suppressed) = COMMAND_REFUSED_LOG.allow() {
+                    tracing::warn!(suppressed, "{action:?} from {operator:?}: refused: {why}");
+                }
             }
             CommandOutcome::NotForController => {}
         }
@@ -269,7 +292,13 @@ impl Loop<'_> {
             Ok(e) => e,
             Err(err) => {
                 self.counters.bump("estimates_undecodable");
-                tracing::warn!("ignoring a payload on {}: {err}", sample.key_expr());
+                if let Some(suppressed) = ESTIMATE_UNDECODABLE_LOG.allow() {
+                    tracing::warn!(
+                        suppressed,
+                        "ignoring a payload on {}: {err}",
+                        sample.key_expr()
+                    );
+                }
                 return None;
             }
         };

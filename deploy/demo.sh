@@ -120,6 +120,28 @@ PIDS+=("$RECORDER")
 for _ in $(seq 100); do grep -q subscribed "$OUT/record.log" 2>/dev/null && break; sleep 0.1; done
 kill -0 "$SERVER" 2>/dev/null || fail "perception-server exited; see $OUT/server.log"
 
+# The operator's view (docs/operator.md): Foxglove WebSocket server and the
+# browser console, a zenoh node of its own. SF_CONSOLE=0 leaves it out;
+# SF_FOXGLOVE_ADDR / SF_CONSOLE_ADDR move it (default Foxglove's 8765 and 8080).
+AGENT_CONSOLE=()
+if [[ ${SF_CONSOLE:-1} != 0 ]]; then
+    CONSOLE_ENDPOINT="tcp/127.0.0.1:$(free_port)"
+    "$BIN/operator-console" --robot "$ROBOT" --listen "$CONSOLE_ENDPOINT" --connect "$ENDPOINT" \
+        --foxglove "${SF_FOXGLOVE_ADDR:-127.0.0.1:8765}" --http "${SF_CONSOLE_ADDR:-127.0.0.1:8080}" \
+        >"$OUT/console.out" 2>"$OUT/console.log" &
+    CONSOLE=$!
+    PIDS+=("$CONSOLE")
+    for _ in $(seq 100); do grep -q ready "$OUT/console.out" 2>/dev/null && break; sleep 0.1; done
+    if grep -q ready "$OUT/console.out" 2>/dev/null; then
+        AGENT_CONSOLE=(--connect "$CONSOLE_ENDPOINT")
+        read -r CONSOLE_URL FOXGLOVE_URL < <(sed -n 's/.*console \(http:[^ ]*\) foxglove \(ws:[^ ]*\).*/\1 \2/p' "$OUT/console.out")
+        echo "demo:   operator console: open $CONSOLE_URL in a browser (tap a person to follow them, E-STOP)"
+        echo "demo:   Foxglove: open connection > Foxglove WebSocket > $FOXGLOVE_URL; layout deploy/foxglove/layout.json"
+    else
+        echo "demo:   operator console did not start (ports busy?); see $OUT/console.log. Running without it." >&2
+    fi
+fi
+
 echo "demo: [3/4] agent + simulated Pioneer + simulated cameras: scenario $NAME ${LOCK_STEP[*]:-(real time)}"
 RUST_LOG=warn,robot_agent=info "$BIN/robot-agent" scene run --scenario "$SCENARIO" --robot-id "$ROBOT" \
     --config "$OUT/agent.toml" \

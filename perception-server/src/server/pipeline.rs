@@ -476,7 +476,9 @@ pub fn choose_look(
     if last.ambiguous {
         return Err(FullLook::Ambiguous);
     }
-    if !(last.sigma_range_m <= strategy.max_track_sigma_m) || !last.range_m.is_finite() {
+    let certain =
+        last.sigma_range_m.is_finite() && last.sigma_range_m <= strategy.max_track_sigma_m;
+    if !certain || !last.range_m.is_finite() {
         return Err(FullLook::Uncertain);
     }
     if pairs_since_full_look.saturating_add(1) >= strategy.full_look_every.max(1) {

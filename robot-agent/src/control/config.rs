@@ -199,7 +199,7 @@ impl Default for FollowConfig {
             feed_forward_sigma_zero_m_per_s: 0.5,
             feed_forward_fade_after_s: 0.6,
             feed_forward_zero_after_s: 1.2,
-            stop_allowance_m: 0.12,
+            stop_allowance_m: 0.08,
             camera_forward_offset_m: 0.0,
             search_turn_rad_per_s: 0.0,
             require_server_liveliness: true,

@@ -920,9 +920,10 @@ impl FollowController {
         };
 
         // While a walker is fed forward the dead band fades out: inside it
-        // the robot would drift to its edge instead of holding the distance.
+        // the robot would drift to its edge instead of holding the distance
+        // (it stays for a person standing still: no creeping).
         let goal_offset_m = plan.map_or(0.0, |p| p.goal_offset_m);
-        let band_m = self.cfg.range_dead_band_m * (1.0 - plan.map_or(0.0, |p| p.weight));
+        let band_m = self.cfg.range_dead_band_m * (1.0 - plan.map_or(0.0, |p| p.walking_weight()));
         let range_error = dead_band(
             target.range_m - self.cfg.target_distance_m - goal_offset_m,
             band_m,

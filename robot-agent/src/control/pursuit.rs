@@ -86,6 +86,18 @@ pub struct PursuitOutput {
     pub goal_offset_m: f64,
 }
 
+/// From this speed along the line of sight on, the person counts as walking
+/// (for [`PursuitOutput::walking_weight`]), m/s.
+pub const WALKING_SPEED_M_PER_S: f64 = 0.2;
+
+impl PursuitOutput {
+    /// The feed-forward weight times how surely the person walks (0 for one
+    /// standing still, rising to the weight at [`WALKING_SPEED_M_PER_S`]).
+    pub fn walking_weight(&self) -> f64 {
+        self.weight * (self.los_speed_m_per_s.abs() / WALKING_SPEED_M_PER_S).min(1.0)
+    }
+}
+
 /// Smoothing of the measured latency and frame interval (fraction of each
 /// new sample).
 const LATENCY_SMOOTHING: f64 = 0.2;
@@ -282,7 +294,7 @@ mod tests {
             sigma_zero_m_per_s: 0.5,
             fade_after_s: 0.6,
             zero_after_s: 1.2,
-            stop_allowance_m: 0.12,
+            stop_allowance_m: 0.08,
         }
     }
 

@@ -39,7 +39,7 @@ impl Default for MotionTuning {
         Self {
             accel_noise_m2_per_s3: 0.1,
             min_sigma_m: 0.03,
-            manoeuvre_nis: 6.0,
+            manoeuvre_nis: 2.5,
             manoeuvre_velocity_var: 0.16,
             max_gap_s: 1.5,
             max_speed_m_per_s: 2.5,

@@ -306,6 +306,8 @@ pub struct SimStereoSource {
     virtual_capture_ns: Option<u64>,
     /// Virtual time of the frame about to be rendered.
     virtual_capture_elapsed: Option<Duration>,
+    /// Virtual time the last frame was handed on (capture + its latency).
+    virtual_release_elapsed: Option<Duration>,
     extra_pause: Duration,
     latency: VirtualLatency,
 }
@@ -335,6 +337,7 @@ impl SimStereoSource {
             virtual_origin: None,
             virtual_capture_ns: None,
             virtual_capture_elapsed: None,
+            virtual_release_elapsed: None,
             extra_pause: Duration::ZERO,
             latency: VirtualLatency::Zero,
         }
@@ -404,10 +407,12 @@ impl SimStereoSource {
                     let origin = *self.virtual_origin.get_or_insert_with(|| clock.elapsed());
                     // A latency longer than a period: the slots that passed
                     // meanwhile are skipped (the server takes the newest).
-                    frame = frame.max(first_slot_from(
-                        clock.elapsed().saturating_sub(origin),
-                        period_s,
-                    ));
+                    // Counted from the virtual release time, not from now,
+                    // so a slow wake-up on a busy machine skips nothing.
+                    if let Some(released) = self.virtual_release_elapsed {
+                        frame =
+                            frame.max(first_slot_from(released.saturating_sub(origin), period_s));
+                    }
                     if frame < self.world.scenario().frame_count() {
                         let slot = origin + Duration::from_secs_f64(frame as f64 * period_s);
                         clock.sleep_until_elapsed(slot);
@@ -474,6 +479,7 @@ impl StereoSource for SimStereoSource {
         if let (Pacing::LockStep(gate), Some(latency)) = (&self.pacing, virtual_latency) {
             if let (Some(clock), Some(at)) = (gate.clock(), capture_elapsed) {
                 gate.run_latency(clock, at, latency);
+                self.virtual_release_elapsed = Some(at + latency);
             }
         }
         Ok(CapturedPair {

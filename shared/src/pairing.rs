@@ -82,6 +82,9 @@ pub fn encode_for_transport(frame: StereoFrame, max_message_bytes: usize) -> Out
 
 /// Splits a `Pair` frame into its `Left` and `Right` halves, which share
 /// every other field. A frame that is already a half comes back as `Err`.
+// The `Err` hands the caller's frame back unchanged (it is a half already);
+// boxing it would allocate on every publish for no gain.
+#[allow(clippy::result_large_err)]
 pub fn split_pair(frame: StereoFrame) -> Result<(StereoFrame, StereoFrame), StereoFrame> {
     let StereoFrame {
         robot_id,

@@ -648,7 +648,8 @@ impl Pioneer {
             }
         }
         let braking = self.braking.is_some();
-        if let Some(p) = self.pending_enable.as_mut().filter(|p| !(braking && !p.on)) {
+        // ENABLE 0 waits while the robot brakes.
+        if let Some(p) = self.pending_enable.as_mut().filter(|p| !braking || p.on) {
             let due = p
                 .last_at
                 .is_none_or(|t| now.saturating_duration_since(t) >= ENABLE_RETRY);

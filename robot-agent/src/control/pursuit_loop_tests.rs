@@ -74,7 +74,7 @@ fn run(cfg: FollowConfig, end_s: f64, person: impl Fn(f64) -> ((f64, f64), bool)
         let now = T0 + t_ms * MS;
         let t_s = t_ms as f64 / 1000.0;
         let ((px, py), walking) = person(t_s);
-        if t_ms % 200 == 0 {
+        if t_ms.is_multiple_of(200) {
             let (dx, dy) = (px - robot.x_m, py - robot.y_m);
             let (s, co) = robot.theta_rad.sin_cos();
             let (x, y) = (co * dx + s * dy, -s * dx + co * dy);
@@ -105,7 +105,7 @@ fn run(cfg: FollowConfig, end_s: f64, person: impl Fn(f64) -> ((f64, f64), bool)
             }
         }
         // SIPs every 100 ms.
-        if t_ms % 100 == 0 {
+        if t_ms.is_multiple_of(100) {
             c.on_feedback(&BaseFeedback {
                 stamp_ns: now,
                 pose: robot,
@@ -114,7 +114,7 @@ fn run(cfg: FollowConfig, end_s: f64, person: impl Fn(f64) -> ((f64, f64), bool)
                 ..BaseFeedback::default()
             });
         }
-        let cmd = if t_ms % 50 == 0 {
+        let cmd = if t_ms.is_multiple_of(50) {
             Some(c.step(now).command)
         } else {
             None

@@ -267,13 +267,16 @@ impl Rig {
     }
 }
 
+/// Wraps the driver's link opener (fault injection).
+pub type LinkWrapper = Box<dyn FnOnce(Box<dyn LinkOpener>) -> Box<dyn LinkOpener>>;
+
 /// What [`Rig::start_with`] adds to a plain rig.
 #[derive(Default)]
 pub struct RigExtras {
     /// Give the agent this steppable wall clock.
     pub wall: Option<WallStep>,
     /// Wraps the serial link opener of the driver (fault injection).
-    pub wrap_link: Option<Box<dyn FnOnce(Box<dyn LinkOpener>) -> Box<dyn LinkOpener>>>,
+    pub wrap_link: Option<LinkWrapper>,
 }
 
 /// A scripted perception server: its own zenoh session with the server's

@@ -308,12 +308,12 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
     fn estimate(capture_ns: u64, range_m: f64, state: TrackState) -> TargetEstimate {
         TargetEstimate {
             robot_id: "r".into(),
+            run_id: 1,
             frame_sequence: 0,
             capture_ns,
             state,
             range_m,
             bearing_rad: 0.0,
-            run_id: 1,
             sigma_range_m: 0.1,
             sigma_bearing_rad: 0.01,
             similarity: 0.9,
@@ -326,12 +326,12 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
     fn status(stamp_ns: u64, speed: f64) -> RobotStatus {
         RobotStatus {
             robot_id: "r".into(),
+            run_id: 1,
             stamp_ns,
             pose: Pose2D::default(),
             velocity: Twist2D::default(),
             commanded: Twist2D {
                 linear_m_per_s: speed,
-            run_id: 1,
                 angular_rad_per_s: 0.0,
             },
             battery_v: 13.0,
@@ -342,12 +342,12 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
             hardware_estop: false,
             link_up: true,
             controller: ControllerState::Idle,
+            stop_reason: None,
         }
     }
 
     #[test]
     fn lock_step_latency_is_measured_on_the_wall_clock() {
-            stop_reason: None,
         let scenario = Scenario::from_toml(SCENARIO, "test").expect("scenario");
         let base = synthetic_log();
         // Virtual stamps 0.2 s apart; on the wall the clock paused ~0.8 s per

@@ -288,7 +288,7 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
         .lock()
         .expect("watched")
         .insert("server-1".into(), server_process.0.id());
-    let (stop_sampling, sampling_stopped) = std::sync::mpsc::channel::<()>();
+    let (stop_sampling, sampling_stopped) = std::sync::mpsc::sync_channel::<()>(1);
     let sampler = {
         let watched = Arc::clone(&watched);
         let samples = Arc::clone(&samples);

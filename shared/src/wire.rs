@@ -377,6 +377,10 @@ impl StereoImages {
 pub struct StereoFrame {
     /// Robot that took it.
     pub robot_id: String,
+    /// The capturing agent process's run id (random per start): sequence
+    /// numbers are ordered only within one run id, so a restarted agent's
+    /// counter starting again at 1 is not "older" than its predecessor's.
+    pub run_id: u64,
     /// Pair sequence number, increasing by one per captured pair.
     pub sequence: u64,
     /// Left camera capture time, ns since the Unix epoch (robot clock).
@@ -413,10 +417,6 @@ pub enum TrackState {
     /// Seen and identified in this frame.
     Tracking,
     /// Not seen in this frame; the estimate is predicted (short occlusion).
-    /// The capturing agent process's run id (random per start): sequence
-    /// numbers are ordered only within one run id, so a restarted agent's
-    /// counter starting again at 1 is not "older" than its predecessor's.
-    pub run_id: u64,
     Coasting,
     /// Not seen for longer than the loss timeout.
     Lost,
@@ -464,6 +464,8 @@ pub struct StageTimings {
 pub struct TargetEstimate {
     /// Robot this estimate is for.
     pub robot_id: String,
+    /// Run id of the [`StereoFrame`] it answers (echoed).
+    pub run_id: u64,
     /// Sequence number of the [`StereoFrame`] it answers.
     pub frame_sequence: u64,
     /// Capture time of that frame, ns since the Unix epoch (robot clock).
@@ -500,8 +502,6 @@ pub enum ControllerState {
     Idle,
     /// Following the target.
     Following,
-    /// Run id of the [`StereoFrame`] it answers (echoed).
-    pub run_id: u64,
     /// Target lost; waiting for it to be re-acquired (not driving forward).
     Searching,
     /// Stopped by a safety rule (stale estimates, lost server, stall, bumper, serial link).
@@ -510,42 +510,6 @@ pub enum ControllerState {
     EStopped,
 }
 
-/// Odometry pose in the robot's odometry frame.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct Pose2D {
-    /// Metres.
-    pub x_m: f64,
-    /// Metres.
-    pub y_m: f64,
-    /// Heading, radians, counter-clockwise.
-    pub theta_rad: f64,
-}
-
-/// Body velocity.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct Twist2D {
-    /// Forward speed, m/s.
-    pub linear_m_per_s: f64,
-    /// Turn rate, rad/s, counter-clockwise.
-    pub angular_rad_per_s: f64,
-}
-
-/// The robot's state, published at 10 Hz.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RobotStatus {
-    /// Robot id.
-    pub robot_id: String,
-    /// When the status was assembled, ns since the Unix epoch.
-    pub stamp_ns: u64,
-    /// Odometry pose (unwrapped).
-    pub pose: Pose2D,
-    /// Measured velocity.
-    pub velocity: Twist2D,
-    /// Commanded velocity.
-    pub commanded: Twist2D,
-    /// Battery voltage, volts.
-    pub battery_v: f64,
-    /// Left wheels stalled.
 /// Why the follow controller stopped the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -575,6 +539,45 @@ pub enum StopReason {
     ClockBackwards,
 }
 
+/// Odometry pose in the robot's odometry frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose2D {
+    /// Metres.
+    pub x_m: f64,
+    /// Metres.
+    pub y_m: f64,
+    /// Heading, radians, counter-clockwise.
+    pub theta_rad: f64,
+}
+
+/// Body velocity.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Twist2D {
+    /// Forward speed, m/s.
+    pub linear_m_per_s: f64,
+    /// Turn rate, rad/s, counter-clockwise.
+    pub angular_rad_per_s: f64,
+}
+
+/// The robot's state, published at 10 Hz.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotStatus {
+    /// Robot id.
+    pub robot_id: String,
+    /// The agent process's run id (the same as in its frames); statuses are
+    /// ordered by `stamp_ns` only within one run id.
+    pub run_id: u64,
+    /// When the status was assembled, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    /// Odometry pose (unwrapped).
+    pub pose: Pose2D,
+    /// Measured velocity.
+    pub velocity: Twist2D,
+    /// Commanded velocity.
+    pub commanded: Twist2D,
+    /// Battery voltage, volts.
+    pub battery_v: f64,
+    /// Left wheels stalled.
     pub stall_left: bool,
     /// Right wheels stalled.
     pub stall_right: bool,
@@ -588,6 +591,8 @@ pub enum StopReason {
     pub link_up: bool,
     /// Follow controller state.
     pub controller: ControllerState,
+    /// Why the controller is in `SafetyStop` or `EStopped` (none otherwise).
+    pub stop_reason: Option<StopReason>,
 }
 
 impl WireMessage for RobotStatus {
@@ -600,9 +605,6 @@ impl WireMessage for RobotStatus {
 pub enum CommandAction {
     /// Begin following the enrolled target.
     StartFollowing,
-    /// The agent process's run id (the same as in its frames); statuses are
-    /// ordered by `stamp_ns` only within one run id.
-    pub run_id: u64,
     /// Stop following and hold still.
     StopFollowing,
     /// Take the target's template from the robot's current frame
@@ -627,8 +629,6 @@ pub struct Command {
     /// When it was issued, ns since the Unix epoch.
     pub issued_ns: u64,
     /// What to do.
-    /// Why the controller is in `SafetyStop` or `EStopped` (none otherwise).
-    pub stop_reason: Option<StopReason>,
     pub action: CommandAction,
 }
 
@@ -663,6 +663,7 @@ mod tests {
     fn frame() -> StereoFrame {
         StereoFrame {
             robot_id: "p3at-1".into(),
+            run_id: 7,
             sequence: 42,
             left_capture_ns: 1_000,
             right_capture_ns: 1_750,
@@ -699,7 +700,6 @@ mod tests {
             MessageKind::TargetEstimate.encoding(),
             "application/x-bincode;TargetEstimate/v2"
         );
-            run_id: 7,
     }
 
     #[test]

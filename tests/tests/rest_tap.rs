@@ -400,7 +400,10 @@ async fn the_rest_plugins_event_stream_carries_every_mirror_as_json() {
         let sample = &seen[key].1;
         assert_eq!(
             sample["encoding"],
-            format!("application/x-bincode;{kind}/v{}", sf_shared::wire::SCHEMA_VERSION),
+            format!(
+                "application/x-bincode;{kind}/v{}",
+                sf_shared::wire::SCHEMA_VERSION
+            ),
             "{key}"
         );
         let payload = sample["value"]

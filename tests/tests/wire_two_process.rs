@@ -107,7 +107,10 @@ fn corrupt_payloads_are_reported_and_a_real_frame_arrives_intact() {
 
     let frame = &lines[4];
     assert_eq!(frame["key"], "follow/r1/stereo");
-    assert_eq!(frame["encoding"], sf_shared::wire::MessageKind::StereoFrame.encoding());
+    assert_eq!(
+        frame["encoding"],
+        sf_shared::wire::MessageKind::StereoFrame.encoding()
+    );
     let message = &frame["message"];
     assert_eq!(message["kind"], "StereoFrame");
     let left_bytes = std::fs::read(&left).expect("read left");

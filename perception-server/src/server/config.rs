@@ -62,6 +62,11 @@ pub struct ServerSection {
     /// (range limits from `[fusion]`); off by default until measured on
     /// real robot runs (docs/performance.md).
     pub fast_path: bool,
+    /// With `fast_path`: while the target is tracked, run both views on crops
+    /// around it (a full-frame look at an interval). Off by default: at near
+    /// range (< 2 m) the crops' smaller input loses several percent of range
+    /// accuracy (docs/performance.md).
+    pub tracking_crops: bool,
     /// Annotated previews (`image/jpeg` on `follow/<robot>/preview`) per
     /// second and robot; 0 turns them off (nothing is drawn then).
     pub preview_hz: f64,
@@ -88,6 +93,7 @@ impl Default for ServerSection {
             calibration: None,
             telemetry_period_s: 1.0,
             fast_path: false,
+            tracking_crops: false,
             preview_hz: 1.0,
             id: None,
             scale_out: true,

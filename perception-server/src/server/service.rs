@@ -938,15 +938,19 @@ pub fn perception(config: &ServerConfig) -> Result<Perception, ServiceError> {
     if !config.server.fast_path {
         return Ok(perception);
     }
-    // Crops: the right view on its band, and both on tracking crops while
-    // the target is tracked (docs/performance.md).
+    // Crops: the right view on its band, and (`tracking_crops`) both on
+    // tracking crops while the target is tracked (docs/performance.md).
     let crop = FastPathConfig {
         min_range_m: config.fusion.min_range_m,
         max_range_m: config.fusion.max_range_m,
         ..FastPathConfig::default()
     };
     let crops = CropDetector::new(&config.pose, crop)?;
-    Ok(perception.with_crops(crops, PairStrategy::default()))
+    let strategy = PairStrategy {
+        track_crops: config.server.tracking_crops,
+        ..PairStrategy::default()
+    };
+    Ok(perception.with_crops(crops, strategy))
 }
 
 /// Runs the server until `shutdown` completes. Must be called inside a

@@ -183,7 +183,14 @@ fn read_checked(path: &Path) -> Result<Vec<u8>, DetectError> {
         )));
     }
     let bytes = std::fs::read(path).map_err(|e| refused(e.to_string()))?;
-    check_pixel_bound(&bytes, MAX_IMAGE_PIXELS).map_err(|e| refused(e.to_string()))?;
+    match check_pixel_bound(&bytes, MAX_IMAGE_PIXELS) {
+        Ok(_) => {}
+        // Not an image at all: the same error as a file OpenCV cannot read.
+        Err(sf_shared::image_header::HeaderError::UnknownFormat) => {
+            return Err(DetectError::Undecodable(path.to_path_buf()))
+        }
+        Err(e) => return Err(refused(e.to_string())),
+    }
     Ok(bytes)
 }
 

@@ -56,9 +56,10 @@ async fn follows_a_moving_point_to_two_metres_behind_it() {
         settled.is_some(),
         "not settled 2 m behind the point: {range:.3} m, bearing {bearing:.3} rad"
     );
-    // It never went faster than the configured limit (0.6 m/s) or the driver's.
+    // It never went faster than the configured limit (0.7 m/s, the P3-AT's
+    // published top speed) or the driver's.
     assert!(
-        s.peak_speed_mm_per_s <= 600.0 + 5.0,
+        s.peak_speed_mm_per_s <= 700.0 + 5.0,
         "peak {} mm/s",
         s.peak_speed_mm_per_s
     );

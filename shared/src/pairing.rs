@@ -3,7 +3,7 @@
 //!
 //! zenoh sends a message of up to one batch (64 KB) as a unit; anything
 //! larger is fragmented, and on a lossy link one lost fragment loses the whole
-//! message (`shared/facts/zenoh-1x.md` §7.4). Splitting a pair into a `Left`
+//! message (zenoh 1.x reassembles fragments only when all arrive). Splitting a pair into a `Left`
 //! and a `Right` half with the same sequence number ([`encode_for_transport`]
 //! with a budget such as [`HALF_BATCH_BUDGET_BYTES`]) keeps each message
 //! inside one batch, but a pair still needs every IP packet of both halves:

@@ -10,13 +10,13 @@
 #   - perception-server run: OpenPose mobilenet_thin via ONNX Runtime on
 #     both images, clothes-colour identification against a template enrolled
 #     from the first frame, stereo fusion, tracking; publishes TargetEstimate;
-#   - robot-agent scene run: the real agent loop (follow controller, capture
+#   - sf-sim run: the real agent loop (follow controller, capture
 #     thread, JPEG streaming over zenoh) driving a simulated Pioneer 3-AT
 #     through the real ARCOS serial driver over a pseudo-terminal, with the
 #     simulated stereo cameras rendering real photographed people from the
-#     robot's true pose (robot-agent/src/scene, docs/simulation.md);
-#   - robot-agent scene record: every estimate and robot status, as JSON lines;
-#   - robot-agent scene report: report.json, range.png (distance vs time with
+#     robot's true pose (sim/src/scene, docs/simulation.md);
+#   - sf-sim record: every estimate and robot status, as JSON lines;
+#   - sf-sim report: report.json, range.png (distance vs time with
 #     undetected spans shaded, as the paper's Fig. 11, plus commanded speed),
 #     trajectory.png (top view) and summary.txt.
 # --lock-step makes every frame wait for its estimate, at 5 Hz, on a virtual
@@ -84,10 +84,10 @@ cargo build --workspace --bins >"$OUT/build.log" 2>&1 || fail "cargo build; see 
 BIN="$ROOT/target/debug"
 [[ -f $ROOT/models/openpose-mobilenet-thin.onnx ]] || fail "models/openpose-mobilenet-thin.onnx missing: run bash deploy/setup.sh"
 
-"$BIN/robot-agent" scene check "$SCENARIO" || fail "scenario $SCENARIO does not load"
+"$BIN/sf-sim" check "$SCENARIO" || fail "scenario $SCENARIO does not load"
 
 echo "demo: [1/4] enrolling the target from the robot's first view"
-"$BIN/robot-agent" scene render "$SCENARIO" --at-s 0 --x-m 0 --out "$OUT/first-frame" >"$OUT/first-frame.log" ||
+"$BIN/sf-sim" render "$SCENARIO" --at-s 0 --x-m 0 --out "$OUT/first-frame" >"$OUT/first-frame.log" ||
     fail "scene render; see $OUT/first-frame.log"
 "$BIN/perception-server" enroll --image "$OUT/first-frame/left.png" --out "$OUT/templates/$ROBOT.json" \
     >"$OUT/enroll.log" 2>&1 || fail "perception-server enroll; see $OUT/enroll.log"
@@ -112,7 +112,7 @@ echo "demo: [2/4] perception server on $ENDPOINT"
 "$BIN/perception-server" run --config "$OUT/server.toml" --listen "$ENDPOINT" >"$OUT/server.log" 2>&1 &
 SERVER=$!
 PIDS+=("$SERVER")
-"$BIN/robot-agent" scene record --robot "$ROBOT" --connect "$ENDPOINT" --listen "$RECORDER_ENDPOINT" \
+"$BIN/sf-sim" record --robot "$ROBOT" --connect "$ENDPOINT" --listen "$RECORDER_ENDPOINT" \
     --out "$OUT/events.jsonl" \
     2>"$OUT/record.log" &
 RECORDER=$!
@@ -143,11 +143,11 @@ if [[ ${SF_CONSOLE:-1} != 0 ]]; then
 fi
 
 echo "demo: [3/4] agent + simulated Pioneer + simulated cameras: scenario $NAME ${LOCK_STEP[*]:-(real time)}"
-RUST_LOG=warn,robot_agent=info "$BIN/robot-agent" scene run --scenario "$SCENARIO" --robot-id "$ROBOT" \
+RUST_LOG=warn,robot_agent=info,sf_sim=info "$BIN/sf-sim" run --scenario "$SCENARIO" --robot-id "$ROBOT" \
     --config "$OUT/agent.toml" \
     --connect "$ENDPOINT" --connect "$RECORDER_ENDPOINT" "${AGENT_CONSOLE[@]}" \
     --truth "$OUT/truth.jsonl" --follow "${LOCK_STEP[@]}" "${LATENCY[@]}" >"$OUT/agent.log" 2>&1 ||
-    fail "robot-agent scene run; see $OUT/agent.log"
+    fail "sf-sim run; see $OUT/agent.log"
 echo "demo:   $(tail -n 1 "$OUT/agent.log")"
 kill -INT "$RECORDER" 2>/dev/null || true
 wait "$RECORDER" 2>/dev/null || true
@@ -155,7 +155,7 @@ kill -INT "$SERVER" 2>/dev/null || true
 wait "$SERVER" 2>/dev/null || true
 
 echo "demo: [4/4] report"
-"$BIN/robot-agent" scene report --scenario "$SCENARIO" --truth "$OUT/truth.jsonl" --events "$OUT/events.jsonl" \
+"$BIN/sf-sim" report --scenario "$SCENARIO" --truth "$OUT/truth.jsonl" --events "$OUT/events.jsonl" \
     --component "perception-server run (OpenPose mobilenet_thin, ONNX Runtime CPU)" \
     --component "robot-agent follow loop + ARCOS driver over a pty to the simulated Pioneer 3-AT" \
     --component "zenoh on loopback" \

@@ -2,16 +2,14 @@
 //!
 //! It stays light: it captures and compresses the stereo pair, streams it to
 //! the perception server, and turns the returned range and bearing into
-//! Pioneer motion. Pure logic (packets, control) lives in modules without I/O;
-//! the serial port, cameras and zenoh sit at the edges.
+//! Pioneer motion. Pure logic (control) lives in modules without I/O, the
+//! ARCOS protocol in its own crate (`sf_arcos`); the serial port, cameras and
+//! zenoh sit at the edges. Nothing of the simulation is linked in: the
+//! simulator (`sf_sim`) depends on this crate, never the other way round.
 
 pub mod agent;
-pub mod arcos;
 pub mod capture;
 pub mod commands;
 pub mod control;
 pub mod pioneer;
-pub mod report;
-pub mod scene;
-pub mod sim;
 pub mod tap;

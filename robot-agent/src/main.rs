@@ -40,14 +40,10 @@ enum Command {
         #[arg(long)]
         liveliness: bool,
     },
-    /// A simulated Pioneer 3-AT speaking ARCOS on a pseudo-terminal.
-    PioneerSim(robot_agent::commands::pioneer_sim::Args),
     /// Manual test tool: drive the robot at a fixed speed for a while, printing SIPs.
     Drive(robot_agent::commands::drive::Args),
     /// The agent: capture, stream, follow.
     Run(robot_agent::commands::run::Args),
-    /// The simulated world: check and render scenarios, record a run, build its report.
-    Scene(robot_agent::commands::scene::Args),
 }
 
 fn main() -> ExitCode {
@@ -146,9 +142,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::PioneerSim(args) => robot_agent::commands::pioneer_sim::run(args).await,
         Command::Drive(args) => robot_agent::commands::drive::run(args).await,
         Command::Run(args) => robot_agent::commands::run::run(args).await,
-        Command::Scene(args) => robot_agent::commands::scene::run(args).await,
     }
 }

@@ -1,11 +1,12 @@
 //! The real binaries: `robot-agent drive` against the simulator, killed with
 //! SIGKILL (the robot's watchdog must stop it, and nothing may revive it),
 //! stopped with SIGTERM (a clean VEL 0, RVEL 0, ENABLE 0, CLOSE), and run to
-//! the end of `--for` against `robot-agent pioneer-sim --link`.
+//! the end of `--for` against a simulated Pioneer behind a symlinked pty
+//! (the `sf-sim pioneer --link` process itself is tested in `sim/tests`).
 
 mod pioneer_util;
 
-use std::io::{BufRead as _, BufReader, Read as _};
+use std::io::Read as _;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -13,8 +14,8 @@ use std::time::{Duration, Instant};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use pioneer_util::*;
-use robot_agent::arcos::command::num;
-use robot_agent::sim::{SimConfig, SimLinkState};
+use sf_arcos::command::num;
+use sf_sim_pioneer::{PtySim, SimConfig, SimLinkState};
 
 fn agent() -> Command {
     Command::new(env!("CARGO_BIN_EXE_robot-agent"))
@@ -145,23 +146,10 @@ fn sigterm_stops_the_robot_and_closes_the_session() {
 }
 
 #[test]
-fn drive_for_two_seconds_against_pioneer_sim_prints_sips() {
+fn drive_for_two_seconds_against_a_linked_pty_prints_sips() {
     let dir = tempfile::tempdir().expect("temp dir");
     let link = dir.path().join("pioneer.tty");
-    let mut sim_proc = agent()
-        .args(["pioneer-sim", "--status-every", "0s", "--link"])
-        .arg(&link)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn robot-agent pioneer-sim");
-    let mut first = String::new();
-    let mut sim_out = BufReader::new(sim_proc.stdout.take().expect("sim stdout"));
-    sim_out.read_line(&mut first).expect("sim prints its pty");
-    assert!(
-        first.contains("/dev/pts/") && first.contains("pioneer.tty"),
-        "{first}"
-    );
+    let sim = PtySim::spawn(SimConfig::default(), Some(&link)).expect("sim on a linked pty");
     assert!(link.exists());
 
     let mut drive = spawn_drive(&link, "2s");
@@ -184,15 +172,7 @@ fn drive_for_two_seconds_against_pioneer_sim_prints_sips() {
     assert!(x_mm > 100.0, "{last}");
     assert!(err.contains("stopped after"), "{err}");
 
-    kill(
-        Pid::from_raw(i32::try_from(sim_proc.id()).expect("pid fits")),
-        Signal::SIGTERM,
-    )
-    .expect("SIGTERM the sim");
-    let status = wait_exit(&mut sim_proc, Duration::from_secs(10));
-    assert!(status.success(), "pioneer-sim: {status}");
-    let mut rest = String::new();
-    let _ = sim_out.read_to_string(&mut rest);
-    assert!(rest.contains("sessions=1"), "{rest}");
+    assert_eq!(sim.handle().snapshot().sessions, 1);
+    drop(sim);
     assert!(!link.exists(), "the link was left behind");
 }

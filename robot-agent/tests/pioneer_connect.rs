@@ -7,9 +7,9 @@ mod pioneer_util;
 use std::time::Duration;
 
 use pioneer_util::*;
-use robot_agent::arcos::RobotIdentity;
 use robot_agent::pioneer::{Pioneer, PioneerConfig, PioneerError, SerialOpener};
-use robot_agent::sim::{PtySim, SimConfig, SimLinkState};
+use sf_arcos::RobotIdentity;
+use sf_sim_pioneer::{PtySim, SimConfig, SimLinkState};
 
 #[test]
 fn connects_reads_identity_and_keeps_motors_off_until_enabled() {

@@ -9,10 +9,10 @@ use std::f64::consts::{FRAC_PI_2, PI};
 use std::time::{Duration, Instant};
 
 use pioneer_util::*;
-use robot_agent::arcos::command::num;
-use robot_agent::arcos::sip::normalize_angle;
 use robot_agent::pioneer::{Pioneer, PioneerConfig};
-use robot_agent::sim::{PtySim, SimConfig};
+use sf_arcos::command::num;
+use sf_arcos::sip::normalize_angle;
+use sf_sim_pioneer::{PtySim, SimConfig};
 
 fn quick_accel(sim: &PtySim) -> PioneerConfig {
     PioneerConfig {

@@ -9,9 +9,9 @@ mod pioneer_util;
 use std::time::{Duration, Instant};
 
 use pioneer_util::*;
-use robot_agent::arcos::command::num;
 use robot_agent::pioneer::PioneerConfig;
-use robot_agent::sim::{PtySim, SimConfig};
+use sf_arcos::command::num;
+use sf_sim_pioneer::{PtySim, SimConfig};
 
 /// The braking deceleration the driver commands (PioneerConfig default), m/s².
 const BRAKE_M_PER_S2: f64 = 1.0;

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use pioneer_util::*;
 use robot_agent::pioneer::{LinkOpener, Pioneer, PioneerConfig, PioneerError, RobotLink};
-use robot_agent::sim::SimConfig;
+use sf_sim_pioneer::SimConfig;
 
 #[test]
 fn survives_five_percent_corrupted_bytes_without_losing_the_connection() {

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use pioneer_util::*;
 use robot_agent::pioneer::{PioneerHandle, SerialOpener};
-use robot_agent::sim::{SimConfig, SimLinkState};
+use sf_sim_pioneer::{SimConfig, SimLinkState};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn handle_connects_drives_reports_and_shuts_down() {

@@ -1,6 +1,6 @@
 //! The operator's view against the running simulated demo: the real
 //! `perception-server run` (no template yet), the real agent in simulation
-//! (`robot-agent scene run`, real time, not following) and the real
+//! (`sf-sim run`, real time, not following) and the real
 //! `operator-console`, over zenoh on loopback.
 //!
 //! 1. A Foxglove WebSocket client written here from the protocol (it offers
@@ -490,7 +490,7 @@ fn ready_line(dir: &Path) -> Option<(String, String)> {
 async fn foxglove_client_and_browser_console_against_the_live_demo() {
     let root = workspace_root();
     let model = root.join("models/openpose-mobilenet-thin.onnx");
-    let binaries = ["perception-server", "robot-agent", "operator-console"].map(workspace_binary);
+    let binaries = ["perception-server", "sf-sim", "operator-console"].map(workspace_binary);
     for needed in std::iter::once(&model).chain(binaries.iter()) {
         if !needed.is_file() {
             eprintln!(
@@ -500,7 +500,7 @@ async fn foxglove_client_and_browser_console_against_the_live_demo() {
             return;
         }
     }
-    let [server_bin, agent_bin, console_bin] = binaries;
+    let [server_bin, sim_bin, console_bin] = binaries;
     let chromium = Path::new(CHROMIUM).is_file();
     let dir: PathBuf =
         std::env::temp_dir().join(format!("sf-operator-live-{}", std::process::id()));
@@ -589,8 +589,8 @@ async fn foxglove_client_and_browser_console_against_the_live_demo() {
     let foxglove_task = tokio::spawn(foxglove_client(foxglove.clone(), seen.clone(), stopped));
 
     let _agent = KillOnDrop(
-        Command::new(&agent_bin)
-            .args(["scene", "run", "--scenario"])
+        Command::new(&sim_bin)
+            .args(["run", "--scenario"])
             .arg(dir.join("console.toml"))
             .args(["--robot-id", ROBOT, "--config"])
             .arg(dir.join("agent.toml"))
@@ -600,7 +600,7 @@ async fn foxglove_client_and_browser_console_against_the_live_demo() {
             .env("RUST_LOG", "warn,robot_agent=info")
             .stderr(log_file(&dir, "agent.log"))
             .spawn()
-            .expect("robot-agent scene run"),
+            .expect("sf-sim run"),
     );
     wait_status(
         &statuses,

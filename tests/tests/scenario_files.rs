@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use e2e_tests::workspace_root;
 use opencv::prelude::*;
-use robot_agent::scene::{default_asset_dirs, RobotPose, Scenario, World};
+use sf_sim::scene::{default_asset_dirs, RobotPose, Scenario, World};
 
 /// The scenarios the issue asks for.
 const REQUIRED: [&str; 7] = [

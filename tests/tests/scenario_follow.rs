@@ -24,11 +24,11 @@ mod scenario_util;
 
 use std::time::Duration;
 
-use robot_agent::report::build::{Event, RecordedStatus};
-use robot_agent::report::Report;
 use scenario_util::{
     assert_ends_behind_the_stopped_target, assert_follows_while_walking, follow_run, RunOptions,
 };
+use sf_sim::report::build::{Event, RecordedStatus};
+use sf_sim::report::Report;
 
 /// How far two lock-step runs of one scenario may differ, metres. Measured
 /// spread: 2 mm (docs/simulation.md); the rest is margin for the remaining

@@ -8,8 +8,8 @@ use std::time::Duration;
 use e2e_tests::workspace_root;
 use opencv::prelude::*;
 use robot_agent::capture::StereoSource;
-use robot_agent::report::build::{read_json_lines, TruthLine};
-use robot_agent::scene::{
+use sf_sim::report::build::{read_json_lines, TruthLine};
+use sf_sim::scene::{
     default_asset_dirs, FixedPose, LockStepGate, Pacing, RobotPose, Scenario, SimStereoSource,
     World,
 };

@@ -1,6 +1,6 @@
 //! Soak (issue 17, item 17): two simulated robots stream stereo frames at
 //! 15 Hz through the real `perception-server run` and the real agents
-//! (`robot-agent scene run`, real time: simulated Pioneers over ptys behind
+//! (`sf-sim run`, real time: simulated Pioneers over ptys behind
 //! the real ARCOS driver, simulated cameras), with corrupt frames, serial
 //! noise and one server restart (SIGKILL, then started again), while the RSS
 //! of every process is sampled once a second.
@@ -187,7 +187,7 @@ fn median(values: &mut [u64]) -> u64 {
 #[test]
 fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
     let root = workspace_root();
-    let agent = workspace_binary("robot-agent");
+    let agent = workspace_binary("sf-sim");
     let server = workspace_binary("perception-server");
     for needed in [
         root.join("models/openpose-mobilenet-thin.onnx"),
@@ -215,14 +215,14 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
 
     // Enrol the target once from the first view; both robots see the same scene.
     let status = Command::new(&agent)
-        .args(["scene", "render"])
+        .args(["render"])
         .arg(&scenario)
         .args(["--at-s", "0", "--x-m", "0", "--out"])
         .arg(dir.join("first"))
         .stdout(log_file(&dir, "render.log"))
         .stderr(log_file(&dir, "render.err"))
         .status()
-        .expect("robot-agent scene render");
+        .expect("sf-sim render");
     assert!(
         status.success(),
         "scene render failed; see {}",
@@ -373,7 +373,7 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
     for robot in ROBOTS {
         let process = KillOnDrop(
             Command::new(&agent)
-                .args(["scene", "run", "--scenario"])
+                .args(["run", "--scenario"])
                 .arg(&scenario)
                 .args(["--robot-id", robot, "--config"])
                 .arg(dir.join("agent.toml"))
@@ -386,7 +386,7 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
                 .stdout(log_file(&dir, &format!("agent-{robot}.out")))
                 .stderr(log_file(&dir, &format!("agent-{robot}.log")))
                 .spawn()
-                .expect("robot-agent scene run"),
+                .expect("sf-sim run"),
         );
         watched
             .lock()

@@ -5,16 +5,10 @@
 
 use libfuzzer_sys::fuzz_target;
 
-// The robot-agent crate pulls in zenoh and OpenCV; its ARCOS module needs
-// only thiserror, so it is compiled here from source.
-#[allow(dead_code, unused_imports)]
-#[path = "../../src/arcos/mod.rs"]
-mod arcos;
-
-use arcos::command::ClientCommand;
-use arcos::info::{RobotConfigPacket, RobotIdentity};
-use arcos::packet::{Decoder, MAX_COUNT};
-use arcos::sip::{ConvFactors, OdometryTracker, Sip};
+use sf_arcos::command::ClientCommand;
+use sf_arcos::info::{RobotConfigPacket, RobotIdentity};
+use sf_arcos::packet::{Decoder, MAX_COUNT};
+use sf_arcos::sip::{ConvFactors, OdometryTracker, Sip};
 
 fuzz_target!(|data: &[u8]| {
     let Some((&seed, bytes)) = data.split_first() else {

@@ -32,7 +32,7 @@ pub trait MobileBase: Send {
     /// Powers the motors on or off.
     fn enable_motors(&mut self, on: bool);
     /// The latest odometry and flags, stamped by `clock`.
-    fn report(&mut self, clock: &Clock) -> BaseReport;
+    fn report(&mut self, clock: &dyn Clock) -> BaseReport;
     /// The wire status message stamped `stamp_ns`, for publishing.
     fn robot_status(
         &mut self,
@@ -44,7 +44,7 @@ pub trait MobileBase: Send {
 
 /// Converts a driver status into controller feedback, stamped in `clock`'s
 /// control time.
-pub fn feedback_of(status: &PioneerStatus, clock: &Clock) -> Option<BaseFeedback> {
+pub fn feedback_of(status: &PioneerStatus, clock: &dyn Clock) -> Option<BaseFeedback> {
     if !status.link_up {
         return None;
     }
@@ -89,7 +89,7 @@ impl MobileBase for PioneerHandle {
         PioneerHandle::enable_motors(self, on);
     }
 
-    fn report(&mut self, clock: &Clock) -> BaseReport {
+    fn report(&mut self, clock: &dyn Clock) -> BaseReport {
         let dead = self.driver_death();
         let status = self.status();
         BaseReport {
@@ -115,7 +115,8 @@ impl MobileBase for PioneerHandle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arcos::OdomPose;
+    use crate::agent::clock::SystemClock;
+    use sf_arcos::OdomPose;
     use std::time::Instant;
 
     #[test]
@@ -134,13 +135,13 @@ mod tests {
             front_bumpers: 1,
             ..PioneerStatus::default()
         };
-        let fb = feedback_of(&status, &Clock::Wall).expect("link up");
+        let fb = feedback_of(&status, &SystemClock).expect("link up");
         assert_eq!(fb.pose.x_m, 1.5);
         assert!((fb.pose.theta_rad - (0.1 + std::f64::consts::TAU)).abs() < 1e-12);
         assert_eq!(fb.velocity.linear_m_per_s, 0.3);
         assert_eq!(fb.bumpers, 1);
-        assert!(fb.stamp_ns.abs_diff(Clock::Wall.control_ns()) < 1_000_000_000);
+        assert!(fb.stamp_ns.abs_diff(SystemClock.control_ns()) < 1_000_000_000);
         status.link_up = false;
-        assert!(feedback_of(&status, &Clock::Wall).is_none());
+        assert!(feedback_of(&status, &SystemClock).is_none());
     }
 }

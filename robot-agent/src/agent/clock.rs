@@ -12,18 +12,18 @@
 //!   offset is a step of the wall clock, and a step back is reported so the
 //!   controller can stop instead of trusting stamps from before it.
 //!
-//! A lock-step simulation hands the agent its [`SimClock`] instead: control
-//! and wall time are then both the simulation's virtual time (the time the
-//! simulated Pioneer moves in and the simulated cameras stamp frames with).
-//! Tests inject a wall clock that steps ([`WallStep`]).
+//! [`Clock`] is the trait the agent takes its time from; [`SystemClock`] is
+//! the robot's. A lock-step simulation implements it on its virtual clock
+//! (`sf_sim::clock::LockStepClock`): control and wall time are then both the
+//! simulation's virtual time (the time the simulated Pioneer moves in and the
+//! simulated cameras stamp frames with). Tests inject a wall clock that steps
+//! ([`WallStep`]).
 
 use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use sf_shared::unix_time_ns;
-
-use crate::sim::SimClock;
 
 /// Control time of the process's first clock read, ns: well above zero, so
 /// "0" (a field never set) never looks recent to the controller.
@@ -61,53 +61,62 @@ impl WallStep {
     }
 }
 
-/// The agent's clock.
-#[derive(Debug, Clone, Default)]
-pub enum Clock {
-    /// Wall time from the system clock, control time from `Instant`.
-    #[default]
-    Wall,
-    /// [`Clock::Wall`] with an injected, steppable wall clock (tests).
-    SteppedWall(WallStep),
-    /// A simulation's virtual clock, for both.
-    Sim(SimClock),
-}
+/// Where the agent's time comes from.
+pub trait Clock: Send + Sync + std::fmt::Debug {
+    /// Control time of the past instant `at` (when a SIP arrived, say), ns:
+    /// monotonic; virtual in a simulation.
+    fn control_ns_of(&self, at: Instant) -> u64;
 
-impl Clock {
-    /// Control time now, ns (monotonic; virtual in a simulation).
-    pub fn control_ns(&self) -> u64 {
+    /// Control time now, ns.
+    fn control_ns(&self) -> u64 {
         self.control_ns_of(Instant::now())
-    }
-
-    /// Control time of the past instant `at` (when a SIP arrived, say).
-    pub fn control_ns_of(&self, at: Instant) -> u64 {
-        match self {
-            Clock::Wall | Clock::SteppedWall(_) => CONTROL_BASE_NS
-                .saturating_add(ns_u64(at.saturating_duration_since(origin()).as_nanos())),
-            Clock::Sim(clock) => clock.ns_of(at),
-        }
     }
 
     /// Wall time now, ns since the epoch: what frames and statuses are
     /// stamped with (virtual in a simulation).
-    pub fn wall_ns(&self) -> u64 {
-        match self {
-            Clock::Wall => unix_time_ns(),
-            Clock::SteppedWall(step) => step.now_ns(),
-            Clock::Sim(clock) => clock.now_ns(),
-        }
-    }
+    fn wall_ns(&self) -> u64;
 
-    /// The wall clock operators' commands are stamped against (`issued_ns`):
-    /// in a simulation the real one, since operators and tools live outside
-    /// virtual time.
-    pub fn command_wall_ns(&self) -> u64 {
-        match self {
-            Clock::Sim(_) => unix_time_ns(),
-            other => other.wall_ns(),
-        }
+    /// The wall clock operators' commands are stamped against (`issued_ns`);
+    /// a simulation answers with the real one, since operators and tools
+    /// live outside virtual time.
+    fn command_wall_ns(&self) -> u64 {
+        self.wall_ns()
     }
 }
+
+/// Control time on the process's monotonic clock, from [`Instant`].
+fn monotonic_ns_of(at: Instant) -> u64 {
+    CONTROL_BASE_NS.saturating_add(ns_u64(at.saturating_duration_since(origin()).as_nanos()))
+}
+
+/// The robot's clock: wall time from the system clock, control time from
+/// [`Instant`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn control_ns_of(&self, at: Instant) -> u64 {
+        monotonic_ns_of(at)
+    }
+
+    fn wall_ns(&self) -> u64 {
+        unix_time_ns()
+    }
+}
+
+/// [`SystemClock`] with an injected, steppable wall clock (tests).
+impl Clock for WallStep {
+    fn control_ns_of(&self, at: Instant) -> u64 {
+        monotonic_ns_of(at)
+    }
+
+    fn wall_ns(&self) -> u64 {
+        self.now_ns()
+    }
+}
+
+/// The clock an agent shares between its tasks.
+pub type SharedClock = Arc<dyn Clock>;
 
 /// A step of the wall clock against control time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -182,7 +191,7 @@ mod tests {
 
     #[test]
     fn control_time_is_monotonic_and_wall_stamps_are_unix_time() {
-        let wall = Clock::Wall;
+        let wall = SystemClock;
         assert!(wall.wall_ns().abs_diff(unix_time_ns()) < 1_000_000_000);
         let earlier = Instant::now();
         let then = wall.control_ns_of(earlier);
@@ -195,7 +204,7 @@ mod tests {
     #[test]
     fn a_stepped_wall_clock_moves_wall_time_but_not_control_time() {
         let step = WallStep::new();
-        let clock = Clock::SteppedWall(step.clone());
+        let clock = step.clone();
         let (wall_before, control_before) = (clock.wall_ns(), clock.control_ns());
         step.step_by(-5_000_000_000);
         let (wall_after, control_after) = (clock.wall_ns(), clock.control_ns());
@@ -203,19 +212,6 @@ mod tests {
         assert!(control_after >= control_before);
         // Commands are judged against the same (stepped) wall clock.
         assert!(clock.command_wall_ns().abs_diff(wall_after) < 1_000_000_000);
-    }
-
-    #[test]
-    fn sim_time_stops_while_paused_but_commands_use_real_time() {
-        let sim = SimClock::new();
-        let clock = Clock::Sim(sim.clone());
-        sim.pause();
-        let frozen = clock.control_ns();
-        std::thread::sleep(Duration::from_millis(20));
-        assert_eq!(clock.control_ns(), frozen);
-        assert_eq!(clock.wall_ns(), frozen);
-        assert_eq!(clock.control_ns_of(Instant::now()), frozen);
-        assert!(clock.command_wall_ns().abs_diff(unix_time_ns()) < 1_000_000_000);
     }
 
     #[test]

@@ -28,6 +28,6 @@ pub mod config;
 pub mod run;
 
 pub use base::{BaseReport, MobileBase};
-pub use clock::{Clock, WallOffset, WallStep};
+pub use clock::{Clock, SharedClock, SystemClock, WallOffset, WallStep};
 pub use config::{AgentConfig, AgentSettings};
 pub use run::{run_agent, run_agent_with, AgentError, AgentOptions, AgentSummary};

@@ -14,7 +14,7 @@ use zenoh::handlers::RingChannel;
 use zenoh::sample::{Sample, SampleKind};
 
 use super::base::MobileBase;
-use super::clock::{Clock, WallOffset, WallStepSeen};
+use super::clock::{SharedClock, SystemClock, WallOffset, WallStepSeen};
 use super::config::{AgentConfig, NODE_NAME};
 use crate::capture::stream::{FrameSink, Streamer, ZenohFrameSink};
 use crate::capture::{CaptureStats, StereoSource};
@@ -69,10 +69,9 @@ pub type EstimateHook = Box<dyn FnMut(u64) + Send>;
 
 /// How the agent runs beyond its configuration; the default is the robot's
 /// (wall clock, nothing hooked in).
-#[derive(Default)]
 pub struct AgentOptions {
     /// Where `now` comes from.
-    pub clock: Clock,
+    pub clock: SharedClock,
     /// Called after each control tick that took estimates, with the newest
     /// capture time among them: a lock-step simulation releases its next
     /// frame (and resumes its clock) here, so the estimate has acted on the
@@ -91,6 +90,19 @@ pub struct AgentOptions {
     /// Stop once a finite camera source has ended (a simulated scenario's
     /// last frame); otherwise only `shutdown` stops the agent.
     pub stop_when_capture_ends: bool,
+}
+
+impl Default for AgentOptions {
+    fn default() -> Self {
+        Self {
+            clock: std::sync::Arc::new(SystemClock),
+            on_estimate_applied: None,
+            follow_when_answered: false,
+            frame_sink: None,
+            lossless_frames: false,
+            stop_when_capture_ends: false,
+        }
+    }
 }
 
 impl std::fmt::Debug for AgentOptions {
@@ -144,7 +156,7 @@ struct Loop<'a> {
     base_link_up: Option<bool>,
     last_sample: u64,
     last_output: Option<ControlOutput>,
-    clock: Clock,
+    clock: SharedClock,
     /// Wall time over control time, to bring capture stamps into control time.
     wall_offset: WallOffset,
     /// Why the base's driver died, once it did.
@@ -332,7 +344,7 @@ impl Loop<'_> {
     }
 
     fn service_base(&mut self) {
-        let report = self.base.report(&self.clock);
+        let report = self.base.report(self.clock.as_ref());
         if let Some(why) = report.dead {
             self.controller.on_link_lost();
             self.base_death.get_or_insert(why);

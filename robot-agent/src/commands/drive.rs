@@ -16,7 +16,7 @@ use crate::pioneer::{Pioneer, PioneerConfig, PioneerStatus, SerialOpener};
 /// Arguments of this command.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
-    /// Serial device of the robot, or a `pioneer-sim --link` path.
+    /// Serial device of the robot, or an `sf-sim pioneer --link` path.
     #[arg(long)]
     pub port: PathBuf,
     /// Forward speed, mm/s (+ forward).

@@ -2,6 +2,4 @@
 //! only dispatches; everything a command does is here or deeper in the library.
 
 pub mod drive;
-pub mod pioneer_sim;
 pub mod run;
-pub mod scene;

@@ -1,13 +1,13 @@
 //! `robot-agent run`: the agent on the robot.
 //!
 //! Loads `agent.toml` (every key optional), applies the command-line
-//! overrides, opens zenoh, starts the Pioneer driver (the serial port, or
-//! `--sim`: a simulated Pioneer in this process on a pseudo-terminal,
-//! driven through the same serial driver), the camera source, and the
-//! control loop, until SIGINT/SIGTERM or `--for` runs out.
+//! overrides, opens zenoh, starts the Pioneer driver on the serial port (a
+//! robot's, or the pseudo-terminal of `sf-sim pioneer --link PATH`), the
+//! camera source, and the control loop, until SIGINT/SIGTERM or `--for` runs
+//! out. The simulated cameras (`camera.source = "sim"`) exist only in the
+//! simulator: `sf-sim run` runs this same agent loop against them.
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context as _;
@@ -17,8 +17,6 @@ use crate::agent::{run_agent, AgentConfig};
 use crate::capture::sources::open_configured;
 use crate::capture::{SourceKind, StereoSource};
 use crate::pioneer::{PioneerHandle, SerialOpener};
-use crate::scene::{default_asset_dirs, Pacing, Scenario, SimStereoSource, World};
-use crate::sim::{PtySim, SimConfig};
 
 /// Camera sources on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -29,8 +27,6 @@ pub enum CameraArg {
     VideoFiles,
     /// Two image folders (or one, with `--left-prefix/--right-prefix`).
     ImageFolders,
-    /// The simulated scene seen from the simulated robot (needs `--sim` and `--scenario`).
-    Sim,
     /// No cameras.
     None,
 }
@@ -59,15 +55,9 @@ pub struct Args {
     /// Image folders: right file-name prefix.
     #[arg(long)]
     pub right_prefix: Option<String>,
-    /// Scenario file for `--camera sim`.
-    #[arg(long)]
-    pub scenario: Option<PathBuf>,
     /// Serial port of the robot (overrides `pioneer.port`).
-    #[arg(long, conflicts_with = "sim")]
-    pub port: Option<PathBuf>,
-    /// Drive a simulated Pioneer in this process (over a real pty).
     #[arg(long)]
-    pub sim: bool,
+    pub port: Option<PathBuf>,
     /// zenoh endpoint to connect to (repeatable; overrides `zenoh.connect`).
     #[arg(short = 'e', long = "connect")]
     pub connect: Vec<String>,
@@ -96,7 +86,6 @@ fn load_config(args: &Args) -> anyhow::Result<AgentConfig> {
             CameraArg::V4l2 => SourceKind::V4l2,
             CameraArg::VideoFiles => SourceKind::VideoFiles,
             CameraArg::ImageFolders => SourceKind::ImageFolders,
-            CameraArg::Sim => SourceKind::Sim,
             CameraArg::None => SourceKind::None,
         };
     }
@@ -129,42 +118,12 @@ fn load_config(args: &Args) -> anyhow::Result<AgentConfig> {
     Ok(cfg)
 }
 
-/// The folder holding `test-data/` (the workspace this was built in, or `.`).
-fn asset_root() -> PathBuf {
-    let built = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .map(Path::to_path_buf);
-    match built {
-        Some(root) if root.join("test-data").is_dir() => root,
-        _ => PathBuf::from("."),
-    }
-}
-
-fn open_source(
-    cfg: &mut AgentConfig,
-    args: &Args,
-    sim: Option<&PtySim>,
-) -> anyhow::Result<Option<Box<dyn StereoSource>>> {
+fn open_source(cfg: &AgentConfig) -> anyhow::Result<Option<Box<dyn StereoSource>>> {
     match cfg.camera.source {
         SourceKind::None => Ok(None),
-        SourceKind::Sim => {
-            let sim =
-                sim.context("--camera sim needs --sim (the scene follows the simulated robot)")?;
-            let path = args
-                .scenario
-                .as_deref()
-                .context("--camera sim needs --scenario FILE")?;
-            let scenario = Scenario::load(path)?;
-            // The scene renders at the scenario's rate; pace and count drops at it.
-            cfg.camera.frame_rate_hz = 1.0 / scenario.frame_period_s();
-            let world = World::load(scenario, &default_asset_dirs(&asset_root()))
-                .with_context(|| format!("loading the world of {}", path.display()))?;
-            Ok(Some(Box::new(SimStereoSource::new(
-                Arc::new(world),
-                Box::new(sim.handle().clone()),
-                Pacing::RealTime,
-            ))))
-        }
+        SourceKind::Sim => anyhow::bail!(
+            "camera.source = \"sim\" is the simulator's camera: run the agent in simulation with `sf-sim run`"
+        ),
         _ => Ok(Some(
             open_configured(&cfg.camera).context("opening the cameras")?,
         )),
@@ -197,19 +156,7 @@ async fn shutdown_signal(run_for: Option<Duration>) {
 
 /// Runs the command.
 pub async fn run(args: Args) -> anyhow::Result<()> {
-    let mut cfg = load_config(&args)?;
-    let sim = if args.sim {
-        let sim = PtySim::spawn(SimConfig::default(), None)
-            .context("starting the simulated Pioneer on a pty")?;
-        cfg.pioneer.port = sim.slave_path().to_path_buf();
-        eprintln!(
-            "robot-agent: simulated Pioneer on {}",
-            sim.slave_path().display()
-        );
-        Some(sim)
-    } else {
-        None
-    };
+    let cfg = load_config(&args)?;
     let handle = PioneerHandle::spawn(
         Box::new(SerialOpener {
             path: cfg.pioneer.port.clone(),
@@ -227,7 +174,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     if let Err(err) = handle.wait_for_link(Duration::from_secs(10)).await {
         eprintln!("robot-agent: {err}; continuing, the driver keeps retrying");
     }
-    let source = open_source(&mut cfg, &args, sim.as_ref())?;
+    let source = open_source(&cfg)?;
     let session = sf_shared::session::open(&cfg.zenoh)
         .await
         .context("opening the zenoh session")?;
@@ -260,6 +207,5 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             ))
             .unwrap_or_default()
     );
-    drop(sim);
     Ok(())
 }

@@ -34,9 +34,9 @@ use sf_shared::config::{ConfigError, Validate};
 use super::config::PioneerConfig;
 use super::link::{LinkOpener, RobotLink};
 use super::status::PioneerStatus;
-use crate::arcos::info::CONFIG_PACKET;
-use crate::arcos::sip::{SIP_MOVING, SIP_STOPPED};
-use crate::arcos::{
+use sf_arcos::info::CONFIG_PACKET;
+use sf_arcos::sip::{SIP_MOVING, SIP_STOPPED};
+use sf_arcos::{
     Command, ConvFactors, DecodeStats, Decoder, OdomPose, OdometryTracker, Packet,
     RobotConfigPacket, RobotIdentity, Sip,
 };
@@ -268,7 +268,7 @@ fn compose(base: &OdomPose, local: &OdomPose) -> OdomPose {
     OdomPose {
         x_mm: base.x_mm + c * local.x_mm - s * local.y_mm,
         y_mm: base.y_mm + s * local.x_mm + c * local.y_mm,
-        theta_rad: crate::arcos::sip::normalize_angle(base.theta_rad + local.theta_rad),
+        theta_rad: sf_arcos::sip::normalize_angle(base.theta_rad + local.theta_rad),
         theta_unwrapped_rad: base.theta_unwrapped_rad + local.theta_unwrapped_rad,
     }
 }

@@ -1,7 +1,7 @@
 //! The Pioneer 3-AT serial driver.
 //!
 //! * [`link`]: the byte transport ([`RobotLink`]): the real serial port, or
-//!   the master side of a pseudo-terminal for the simulator.
+//!   a pseudo-terminal that the simulated Pioneer serves (`sf_sim_pioneer`).
 //! * [`driver`]: [`Pioneer`], the ARCOS client (handshake, left-open
 //!   recovery, state reflection with keepalive, SIP decoding, reconnect,
 //!   shutdown), blocking and poll-driven.
@@ -9,7 +9,7 @@
 //!   programs.
 //! * [`config`] and [`status`]: its settings and what it reports.
 //!
-//! The protocol itself (framing, commands, SIP layout) is in [`crate::arcos`].
+//! The protocol itself (framing, commands, SIP layout) is in the `sf_arcos` crate.
 
 pub mod config;
 pub mod driver;
@@ -20,5 +20,5 @@ pub mod status;
 pub use config::PioneerConfig;
 pub use driver::{Pioneer, PioneerError};
 pub use handle::PioneerHandle;
-pub use link::{open_pty, LinkOpener, PtyMaster, RobotLink, SerialLink, SerialOpener};
+pub use link::{LinkOpener, RobotLink, SerialLink, SerialOpener};
 pub use status::PioneerStatus;

@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use sf_shared::wire::{ControllerState, Pose2D, RobotStatus, Twist2D};
 
-use crate::arcos::{DecodeStats, OdomPose, RobotConfigPacket, RobotIdentity};
+use sf_arcos::{DecodeStats, OdomPose, RobotConfigPacket, RobotIdentity};
 
 /// The driver's view of the robot, updated with every SIP.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -9,11 +9,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use robot_agent::agent::{
-    run_agent_with, AgentConfig, AgentOptions, AgentSummary, Clock, WallStep,
+    run_agent_with, AgentConfig, AgentOptions, AgentSummary, SharedClock, SystemClock, WallStep,
 };
 use robot_agent::capture::StereoSource;
 use robot_agent::pioneer::{LinkOpener, PioneerConfig, PioneerHandle, SerialOpener};
-use robot_agent::sim::{PtySim, SimConfig, SimSnapshot};
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
 use sf_shared::session::{free_loopback_port, open};
@@ -22,6 +21,7 @@ use sf_shared::wire::{
     self, Command, CommandAction, ControllerState, RangeMethod, RobotStatus, StageTimings,
     TargetEstimate, TrackState,
 };
+use sf_sim_pioneer::{PtySim, SimConfig, SimSnapshot};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
@@ -111,7 +111,10 @@ impl Rig {
         let source = source(&cfg);
         let (stop_tx, stop_rx) = oneshot::channel::<()>();
         let options = AgentOptions {
-            clock: extras.wall.clone().map_or(Clock::Wall, Clock::SteppedWall),
+            clock: match extras.wall.clone() {
+                Some(step) => Arc::new(step) as SharedClock,
+                None => Arc::new(SystemClock),
+            },
             ..AgentOptions::default()
         };
         let agent = tokio::spawn(run_agent_with(

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use robot_agent::pioneer::{Pioneer, PioneerConfig, PioneerStatus, SerialOpener};
-use robot_agent::sim::{PtySim, SimConfig, SimSnapshot};
+use sf_sim_pioneer::{PtySim, SimConfig, SimSnapshot};
 
 /// Driver settings with short waits, so failing handshakes fail quickly.
 pub fn test_config(port: &Path) -> PioneerConfig {

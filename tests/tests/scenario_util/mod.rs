@@ -1,9 +1,9 @@
 //! The closed-loop harness shared by `scenario_follow` and `scenario_faults`:
 //! the demo's path as a test. The real `perception-server run` (model,
-//! identification, fusion, tracking) and the real agent loop (`robot-agent
-//! scene run`: simulated Pioneer on a pty behind the real ARCOS driver,
+//! identification, fusion, tracking) and the real agent loop (`sf-sim
+//! run`: simulated Pioneer on a pty behind the real ARCOS driver,
 //! simulated cameras from its true pose) over zenoh on loopback, recorded by
-//! `robot-agent scene record`, scored by the report; the nodes' telemetry is
+//! `sf-sim record`, scored by the report; the nodes' telemetry is
 //! watched over zenoh too.
 //!
 //! Lock-step runs (the default here) run on the simulation's virtual clock:
@@ -20,11 +20,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use e2e_tests::{workspace_binary, workspace_root};
-use robot_agent::report::build::{assemble, read_json_lines, EventLine, TruthLine};
-use robot_agent::report::Report;
-use robot_agent::scene::Scenario;
 use sf_shared::config::ZenohSettings;
 use sf_shared::wire::{self, Telemetry};
+use sf_sim::report::build::{assemble, read_json_lines, EventLine, TruthLine};
+use sf_sim::report::Report;
+use sf_sim::scene::Scenario;
 
 /// Camera rate of the lock-step runs: one server answer per frame, so this
 /// sets their wall time (about 1 s per frame on 2 loaded cores), and the
@@ -249,9 +249,9 @@ impl Drop for TelemetryWatch {
 pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
     let root = workspace_root();
     let model = root.join("models/openpose-mobilenet-thin.onnx");
-    let agent = workspace_binary("robot-agent");
+    let sim = workspace_binary("sf-sim");
     let server = workspace_binary("perception-server");
-    for needed in [&model, &agent, &server] {
+    for needed in [&model, &sim, &server] {
         if !needed.is_file() {
             eprintln!(
                 "SKIP scenario {name}: {} is missing (bash deploy/setup.sh; cargo build --workspace --bins)",
@@ -274,14 +274,14 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
     eprintln!("scenario {name}: logs in {}", dir.display());
     let robot = "e2e";
 
-    let status = Command::new(&agent)
-        .args(["scene", "render"])
+    let status = Command::new(&sim)
+        .args(["render"])
         .arg(&scenario_path)
         .args(["--at-s", "0", "--x-m", "0", "--out"])
         .arg(dir.join("first"))
         .stdout(log_file(&dir, "render.log"))
         .status()
-        .expect("robot-agent scene render");
+        .expect("sf-sim render");
     assert!(status.success(), "scene render failed");
     let status = Command::new(&server)
         .args(["enroll", "--image"])
@@ -326,13 +326,13 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
     };
     let mut server_process = start_server("server");
     let mut recorder = Process(
-        Command::new(&agent)
-            .args(["scene", "record", "--robot", robot, "--connect", &server_ep])
+        Command::new(&sim)
+            .args(["record", "--robot", robot, "--connect", &server_ep])
             .args(["--listen", &recorder_ep, "--out"])
             .arg(dir.join("events.jsonl"))
             .stderr(log_file(&dir, "record.log"))
             .spawn()
-            .expect("robot-agent scene record"),
+            .expect("sf-sim record"),
     );
     let started = Instant::now();
     while started.elapsed() < Duration::from_secs(20) {
@@ -344,9 +344,9 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
     }
     let telemetry = TelemetryWatch::start(robot, &telemetry_ep, &server_ep);
 
-    let mut command = Command::new(&agent);
+    let mut command = Command::new(&sim);
     command
-        .args(["scene", "run", "--scenario"])
+        .args(["run", "--scenario"])
         .arg(&scenario_path)
         .args(["--robot-id", robot, "--config"])
         .arg(dir.join("agent.toml"))
@@ -382,7 +382,7 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
             .env("RUST_LOG", "warn,robot_agent=info")
             .stderr(log_file(&dir, "agent.log"))
             .spawn()
-            .expect("robot-agent scene run"),
+            .expect("sf-sim run"),
     );
     let mut killed_ns = None;
     if let Some(after) = options.kill_after {
@@ -393,7 +393,7 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
         std::thread::sleep(Duration::from_secs(3));
         server_process = start_server("server-restarted");
     }
-    let status = agent_process.0.wait().expect("robot-agent scene run");
+    let status = agent_process.0.wait().expect("sf-sim run");
     let wall_s = run_started.elapsed().as_secs_f64();
     assert!(status.success(), "scene run failed; see {}", dir.display());
     // Let the last telemetry period go out before the server stops.
@@ -420,10 +420,7 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
         wall_s,
         report.summary()
     );
-    for line in agent_log
-        .lines()
-        .filter(|l| l.starts_with("robot-agent scene run"))
-    {
+    for line in agent_log.lines().filter(|l| l.starts_with("sf-sim run")) {
         eprintln!("  {line}");
     }
     for (node, counters) in &counters {

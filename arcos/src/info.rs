@@ -233,7 +233,7 @@ impl RobotConfigPacket {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arcos::packet::Decoder;
+    use crate::packet::Decoder;
 
     fn hex(s: &str) -> Vec<u8> {
         s.split_whitespace()

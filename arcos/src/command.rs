@@ -225,7 +225,7 @@ impl ClientCommand {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arcos::packet::Decoder;
+    use crate::packet::Decoder;
 
     fn hex(s: &str) -> Vec<u8> {
         s.split_whitespace()

@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use sf_shared::wire::{self, StereoFrame, StereoImages};
 
-use crate::capture::stream::FrameSink;
+use robot_agent::capture::stream::FrameSink;
 
 /// What is done to one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -15,28 +15,9 @@ use serde::{Deserialize, Serialize};
 use sf_shared::wire::{ControllerState, RangeMethod, RobotStatus, TargetEstimate, TrackState};
 
 use super::plot::{draw_range, draw_trajectory, write_png, PlotError};
-use super::{CommandRecord, EstimateRecord, FrameRecord, PersonInfo, Report, RunLog};
+use super::{CommandRecord, EstimateRecord, PersonInfo, Report, RunLog};
 use crate::scene::scenario::{PersonRole, Scenario};
-
-/// One line of the truth file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TruthLine {
-    /// Capture time of the left image, ns since the Unix epoch, on the
-    /// run's clock (lock-step: the virtual clock), as the server echoes it.
-    pub capture_ns: u64,
-    /// Wall-clock time the frame was taken, ns since the Unix epoch: the
-    /// start of the capture-to-estimate latency, which is wall time in both
-    /// clocks (absent in older files: then `capture_ns`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub wall_ns: Option<u64>,
-    /// Lock-step with a virtual latency: the virtual time from this frame's
-    /// capture to its estimate reaching the controller, milliseconds (the
-    /// report's latency then; absent in real time and in older files).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub virtual_latency_ms: Option<f64>,
-    /// The truth of that frame.
-    pub frame: FrameRecord,
-}
+pub use crate::scene::truth::TruthLine;
 
 /// A target estimate as recorded (non-finite numbers, which JSON cannot
 /// carry, become `None`).

@@ -41,11 +41,10 @@ use std::time::{Duration, Instant};
 use sf_shared::unix_time_ns;
 
 use super::geometry::RobotPose;
+use super::truth::{FrameRecord, PersonFrame, TruthLine};
 use super::world::World;
-use crate::capture::{CaptureError, CapturedPair, StereoSource};
-use crate::report::build::TruthLine;
-use crate::report::{FrameRecord, PersonFrame};
-use crate::sim::{SimClock, SimHandle};
+use robot_agent::capture::{CaptureError, CapturedPair, StereoSource};
+use sf_sim_pioneer::{SimClock, SimHandle};
 
 /// The robot's true state, as the simulation knows it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

@@ -1,4 +1,4 @@
-//! `robot-agent pioneer-sim`: a simulated Pioneer 3-AT on a pseudo-terminal.
+//! `sf-sim pioneer`: a simulated Pioneer 3-AT on a pseudo-terminal.
 //!
 //! Opens a pty, prints its slave path (and points `--link` at it), and
 //! speaks ARCOS there like the robot's serial port would, until SIGINT,
@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 
-use super::drive::parse_duration;
-use crate::arcos::RobotIdentity;
-use crate::sim::{Faults, PtySim, SimConfig, SimSnapshot};
+use robot_agent::commands::drive::parse_duration;
+use sf_arcos::RobotIdentity;
+use sf_sim_pioneer::{Faults, PtySim, SimConfig, SimSnapshot};
 
 /// Arguments of this command.
 #[derive(Debug, Clone, clap::Args)]
@@ -130,7 +130,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     };
     writeln!(
         out,
-        "pioneer-sim: {} ({}) on {}{linked}",
+        "sf-sim pioneer: {} ({}) on {}{linked}",
         args.name,
         args.subclass,
         sim.slave_path().display()
@@ -166,7 +166,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let last = sim.handle().snapshot();
-    let _ = writeln!(out, "pioneer-sim: exiting; {}", status_line(&last));
+    let _ = writeln!(out, "sf-sim pioneer: exiting; {}", status_line(&last));
     drop(sim);
     Ok(())
 }

@@ -7,8 +7,8 @@
 //! person are known for each frame. A scenario file ([`scenario`]) says who
 //! walks where, and how the light changes; [`world`] loads it and renders
 //! the pair the robot sees from its true pose at any time; [`source`] is
-//! that as the agent's camera ([`crate::capture::StereoSource`]), on a
-//! real-time or a lock-step clock.
+//! that as the agent's camera (`robot_agent::capture::StereoSource`), on a
+//! real-time or a lock-step clock; [`truth`] is what every frame writes down.
 //!
 //! Geometry and scenario logic are pure; images are OpenCV `Mat`s (8-bit
 //! BGR, as the capture path hands them on).
@@ -18,6 +18,7 @@ pub mod geometry;
 pub mod render;
 pub mod scenario;
 pub mod source;
+pub mod truth;
 pub mod world;
 
 use std::path::PathBuf;

@@ -8,10 +8,10 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use crate::arcos::command::{num, ClientCommand};
-use crate::arcos::info::{RobotConfigPacket, RobotIdentity};
-use crate::arcos::packet::Decoder;
-use crate::arcos::sip::{normalize_angle, ConvFactors, Sip, SipIo, SonarReading};
+use sf_arcos::command::{num, ClientCommand};
+use sf_arcos::info::{RobotConfigPacket, RobotIdentity};
+use sf_arcos::packet::Decoder;
+use sf_arcos::sip::{normalize_angle, ConvFactors, Sip, SipIo, SonarReading};
 
 /// FLASH-like settings of the simulated robot.
 #[derive(Debug, Clone, PartialEq)]
@@ -452,11 +452,11 @@ impl SimRobot {
         use SimLinkState::*;
         match (self.state, c.cmd) {
             (Wait, num::PULSE) | (GotSync0, num::PULSE) | (GotSync1, num::PULSE) => {
-                self.send(crate::arcos::Command::Sync0.to_frame());
+                self.send(sf_arcos::Command::Sync0.to_frame());
                 self.state = GotSync0;
             }
             (GotSync0, num::OPEN) => {
-                self.send(crate::arcos::Command::Sync1.to_frame());
+                self.send(sf_arcos::Command::Sync1.to_frame());
                 self.state = GotSync1;
             }
             (GotSync1, num::CLOSE) => {
@@ -776,14 +776,14 @@ fn approach(v: f64, target: f64, accel: f64, decel: f64, dt: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arcos::{Command, Decoder, OdometryTracker, Sip};
+    use sf_arcos::{Command, Decoder, OdometryTracker, Sip};
 
     fn ms(v: u64) -> Duration {
         Duration::from_millis(v)
     }
 
     /// Drives the pure robot through a handshake; returns the received packets.
-    fn connect(robot: &mut SimRobot, t: &mut Duration) -> Vec<crate::arcos::Packet> {
+    fn connect(robot: &mut SimRobot, t: &mut Duration) -> Vec<sf_arcos::Packet> {
         let mut d = Decoder::new();
         let mut out = Vec::new();
         for c in [

@@ -16,45 +16,7 @@ use serde::{Deserialize, Serialize};
 /// The follow distance the controller aims for, metres (the paper's 2 m).
 pub const DEFAULT_GOAL_M: f64 = 2.0;
 
-/// One person in one frame, as the world had them.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PersonFrame {
-    /// Index into [`RunLog::people`].
-    pub person: usize,
-    /// World floor position, metres.
-    pub x_m: f64,
-    /// World floor position, metres.
-    pub y_m: f64,
-    /// Depth along the optical axes, metres.
-    pub range_m: f64,
-    /// Left of the robot's centre, metres.
-    pub left_m: f64,
-    /// Floor distance from the robot's centre, metres.
-    pub distance_m: f64,
-    /// Visible enough in both eyes to be detected.
-    pub visible: bool,
-    /// Walking at this time.
-    pub walking: bool,
-}
-
-/// The truth at one captured frame.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FrameRecord {
-    /// Frame sequence number (as on the wire).
-    pub sequence: u64,
-    /// Scenario time of the left capture, seconds.
-    pub t_s: f64,
-    /// Robot's true pose: x, metres.
-    pub robot_x_m: f64,
-    /// Robot's true pose: y, metres.
-    pub robot_y_m: f64,
-    /// Robot's true heading, radians.
-    pub robot_heading_rad: f64,
-    /// Robot's true forward speed, m/s.
-    pub robot_speed_mps: f64,
-    /// Every person.
-    pub people: Vec<PersonFrame>,
-}
+pub use crate::scene::truth::{FrameRecord, PersonFrame};
 
 /// What the perception server said about one frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -7,9 +7,9 @@
 use std::time::Duration;
 
 use proptest::prelude::*;
-use robot_agent::arcos::packet::MAX_COUNT;
-use robot_agent::arcos::{ClientCommand, Command, Decoder, RobotConfigPacket, RobotIdentity, Sip};
-use robot_agent::sim::{SimConfig, SimRobot};
+use sf_arcos::packet::MAX_COUNT;
+use sf_arcos::{ClientCommand, Command, Decoder, RobotConfigPacket, RobotIdentity, Sip};
+use sf_sim_pioneer::{SimConfig, SimRobot};
 
 fn feed_everything(bytes: &[u8], cuts: &[usize]) -> (Decoder, usize) {
     let mut d = Decoder::new();
@@ -62,7 +62,7 @@ proptest! {
         let mut bytes = Vec::new();
         for (id, payload) in &frames {
             let id = if id % 3 == 0 { 0x32 } else { *id };
-            bytes.extend(robot_agent::arcos::encode_frame(id, payload).unwrap_or_default());
+            bytes.extend(sf_arcos::encode_frame(id, payload).unwrap_or_default());
         }
         let (_, packets) = feed_everything(&bytes, &[]);
         prop_assert_eq!(packets, frames.len());

@@ -1,4 +1,4 @@
-//! `robot-agent scene`: the simulated world's tools.
+//! The simulated world's tools (`sf-sim check|render|record|report|send|run`).
 //!
 //! - `check`: parse, validate and load scenarios (their photos and backdrop);
 //! - `render`: write what the cameras see at one time from one pose, with
@@ -35,7 +35,7 @@ use crate::report::DEFAULT_GOAL_M;
 use crate::scene::source::{frame_record, RobotTruth};
 use crate::scene::{default_asset_dirs, RobotPose, Scenario, World};
 
-/// Arguments of `robot-agent scene`.
+/// Arguments of the scene tools.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// What to do.
@@ -512,7 +512,7 @@ async fn record(
         std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?,
     );
     eprintln!(
-        "robot-agent scene record: subscribed to {} and {}",
+        "sf-sim record: subscribed to {} and {}",
         keys.target(),
         keys.status()
     );
@@ -544,7 +544,7 @@ async fn record(
             }
         }
     }
-    eprintln!("robot-agent scene record: stopped ({undecodable} undecodable samples skipped)");
+    eprintln!("sf-sim record: stopped ({undecodable} undecodable samples skipped)");
     Ok(())
 }
 
@@ -594,7 +594,7 @@ async fn send(robot: &str, connect: Vec<String>, action: CommandAction) -> anyho
     let session = sf_shared::session::open(&settings).await?;
     let command = Command {
         robot_id: robot.to_string(),
-        operator: "robot-agent scene send".into(),
+        operator: "sf-sim send".into(),
         issued_ns: unix_time_ns(),
         action,
     };
@@ -610,11 +610,7 @@ async fn send(robot: &str, connect: Vec<String>, action: CommandAction) -> anyho
         .close()
         .await
         .map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
-    eprintln!(
-        "robot-agent scene send: {:?} sent to {}",
-        command.action,
-        keys.cmd()
-    );
+    eprintln!("sf-sim send: {:?} sent to {}", command.action, keys.cmd());
     Ok(())
 }
 
@@ -641,11 +637,13 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     use std::sync::Arc;
     use std::time::{Duration, Instant};
 
-    use crate::agent::{run_agent_with, AgentConfig, AgentOptions, Clock};
-    use crate::capture::StereoSource;
-    use crate::pioneer::{PioneerHandle, SerialOpener};
+    use crate::clock::LockStepClock;
+    use crate::frame_faults::CorruptFrames;
     use crate::scene::{LockStepGate, MeasuredLatency, Pacing, SimStereoSource, VirtualLatency};
-    use crate::sim::{CorruptFrames, PtySim, SimClock, SimConfig};
+    use robot_agent::agent::{run_agent_with, AgentConfig, AgentOptions};
+    use robot_agent::capture::StereoSource;
+    use robot_agent::pioneer::{PioneerHandle, SerialOpener};
+    use sf_sim_pioneer::{PtySim, SimClock, SimConfig};
 
     let mut cfg: AgentConfig = match &args.config {
         Some(path) => sf_shared::config::load_toml(path)?,
@@ -764,7 +762,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
             options.on_estimate_applied = Some(Box::new(move |capture_ns| {
                 answer.answered(capture_ns);
             }));
-            options.clock = Clock::Sim(clock.clone());
+            options.clock = std::sync::Arc::new(LockStepClock(clock.clone()));
             options.stop_when_capture_ends = true;
             options.lossless_frames = true;
             Pacing::LockStep(gate)
@@ -796,7 +794,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
                     on = want;
                     sim.lock().faults.corrupt_byte_prob = if on { noise.prob } else { 0.0 };
                     eprintln!(
-                        "robot-agent scene run: serial noise {} at t = {t_s:.1} s",
+                        "sf-sim run: serial noise {} at t = {t_s:.1} s",
                         if on {
                             format!("on ({:.1} % of bytes)", noise.prob * 100.0)
                         } else {
@@ -812,7 +810,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         })
     });
     eprintln!(
-        "robot-agent scene run: {} on a simulated Pioneer ({}), {:.0} s at {} Hz, {}; truth in {}",
+        "sf-sim run: {} on a simulated Pioneer ({}), {:.0} s at {} Hz, {}; truth in {}",
         world.scenario().name,
         sim.slave_path().display(),
         run_s,
@@ -846,7 +844,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     }
     let counter = |name: &str| summary.counters.get(name).copied().unwrap_or(0);
     eprintln!(
-        "robot-agent scene run: {} frames in {:.1} s wall, {:.1} s virtual ({} lock-step timeouts, {} frames damaged, link losses {}, server losses {})",
+        "sf-sim run: {} frames in {:.1} s wall, {:.1} s virtual ({} lock-step timeouts, {} frames damaged, link losses {}, server losses {})",
         truth_log.records().len(),
         started.elapsed().as_secs_f64(),
         clock.elapsed().as_secs_f64(),
@@ -857,11 +855,11 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     );
     let sim_state = sim.handle().snapshot();
     eprintln!(
-        "robot-agent scene run: simulated Pioneer: {} packets received, {} with bad checksums, {} SIPs sent, {} sessions",
+        "sf-sim run: simulated Pioneer: {} packets received, {} with bad checksums, {} SIPs sent, {} sessions",
         sim_state.packets_received, sim_state.bad_checksums, sim_state.sips_sent, sim_state.sessions,
     );
     eprintln!(
-        "robot-agent scene run: stopped in {:?}; estimates used {}, refused {}",
+        "sf-sim run: stopped in {:?}; estimates used {}, refused {}",
         summary.final_state,
         summary.controller.estimates_accepted,
         summary.controller.estimates_rejected,
@@ -913,7 +911,7 @@ async fn wait_for_frame_subscriber(
             .matching();
         if matching {
             eprintln!(
-                "robot-agent scene run: the perception server subscribes to {key} (after {:.1} s)",
+                "sf-sim run: the perception server subscribes to {key} (after {:.1} s)",
                 started.elapsed().as_secs_f64()
             );
             return Ok(());

@@ -1,5 +1,5 @@
-//! Runs a [`SimRobot`] on a [`RobotLink`], normally the master side of a
-//! pseudo-terminal whose slave a driver opens, against a [`SimClock`]: the
+//! Runs a [`SimRobot`] on the master side of a pseudo-terminal
+//! ([`PtyMaster`]) whose slave a driver opens, against a [`SimClock`]: the
 //! wall clock unless someone pauses it (lock-step simulation).
 //!
 //! While the clock is paused the robot does not move, but it keeps sending
@@ -16,8 +16,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::clock::SimClock;
+use super::pty::{open_pty, PtyMaster};
 use super::robot::{SimConfig, SimRobot, SimSnapshot};
-use crate::pioneer::link::{open_pty, RobotLink};
 
 /// Shared access to a running simulator's robot.
 #[derive(Debug, Clone)]
@@ -51,17 +51,13 @@ const TICK: Duration = Duration::from_millis(5);
 
 impl SimRunner {
     /// Starts serving `link` with a robot built from `cfg`, on the wall clock.
-    pub fn spawn(cfg: SimConfig, link: Box<dyn RobotLink>) -> io::Result<Self> {
+    pub fn spawn(cfg: SimConfig, link: PtyMaster) -> io::Result<Self> {
         Self::spawn_with_clock(cfg, link, SimClock::new())
     }
 
     /// Starts serving `link` with a robot built from `cfg`, its physics and
     /// SIP schedule on `clock`.
-    pub fn spawn_with_clock(
-        cfg: SimConfig,
-        link: Box<dyn RobotLink>,
-        clock: SimClock,
-    ) -> io::Result<Self> {
+    pub fn spawn_with_clock(cfg: SimConfig, link: PtyMaster, clock: SimClock) -> io::Result<Self> {
         let handle = SimHandle {
             robot: Arc::new(Mutex::new(SimRobot::new(cfg))),
         };
@@ -70,7 +66,7 @@ impl SimRunner {
             let handle = handle.clone();
             let stop = Arc::clone(&stop);
             std::thread::Builder::new()
-                .name("pioneer-sim".into())
+                .name("sim-pioneer".into())
                 .spawn(move || serve(&handle, link, &stop, &clock))?
         };
         Ok(Self {
@@ -109,7 +105,7 @@ impl Drop for SimRunner {
 
 fn serve(
     handle: &SimHandle,
-    mut link: Box<dyn RobotLink>,
+    mut link: PtyMaster,
     stop: &AtomicBool,
     clock: &SimClock,
 ) -> io::Result<()> {
@@ -184,7 +180,7 @@ impl PtySim {
             }
             std::os::unix::fs::symlink(&slave_path, link)?;
         }
-        let runner = SimRunner::spawn_with_clock(cfg, Box::new(master), clock)?;
+        let runner = SimRunner::spawn_with_clock(cfg, master, clock)?;
         Ok(Self {
             runner,
             slave_path,

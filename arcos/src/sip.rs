@@ -479,7 +479,7 @@ impl OdometryTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arcos::packet::Decoder;
+    use crate::packet::Decoder;
 
     fn hex(s: &str) -> Vec<u8> {
         s.split_whitespace()

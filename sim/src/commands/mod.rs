@@ -1,0 +1,5 @@
+//! One module per `sf-sim` subcommand: its clap arguments and its `run`. The
+//! binary only dispatches.
+
+pub mod pioneer;
+pub mod scene;

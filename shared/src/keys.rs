@@ -9,7 +9,9 @@
 //! follow/<robot>/alive/<node>        liveliness token   every node
 //! follow/<robot>/people             PeopleFrame (JSON) perception-server -> consoles
 //! follow/<robot>/json/<stream...>    JSON view          beside every binary stream (see `tap`)
+//! follow/<robot>/enroll              queryable          perception-server (live enrolment)
 //! follow/_servers/alive/<server>     liveliness token   every perception server (scale-out)
+//! follow/_servers/serving/<s>/<r>    liveliness token   per robot a server serves
 //! ```
 //!
 //! The `json/` mirror keys carry the same messages as `application/json`, so
@@ -115,6 +117,10 @@ impl RobotKeys {
     pub fn people(&self) -> String {
         self.key("people")
     }
+    /// `follow/<robot>/enroll`: the perception server's enrolment queryable.
+    pub fn enroll(&self) -> String {
+        self.key("enroll")
+    }
     /// `follow/<robot>/json/**`: every JSON mirror of this robot.
     pub fn json_all(&self) -> String {
         self.key(format_args!("{JSON_CHUNK}/**"))
@@ -168,6 +174,31 @@ pub fn server_of(key: &str) -> Option<&str> {
         .strip_prefix(SERVERS_CHUNK)?
         .strip_prefix("/alive/")?;
     validate_name("server id", id).ok().map(|()| id)
+}
+
+/// `follow/_servers/serving/<server>/<robot>`: the token a server holds
+/// for each robot it serves, so taps (and tests) see who serves whom.
+pub fn serving(server_id: &str, robot: &RobotKeys) -> Result<String, InvalidName> {
+    validate_name("server id", server_id)?;
+    Ok(format!(
+        "{ROOT}/{SERVERS_CHUNK}/serving/{server_id}/{}",
+        robot.robot_id()
+    ))
+}
+
+/// `follow/_servers/serving/**`: every server's serving tokens.
+pub fn all_serving() -> String {
+    format!("{ROOT}/{SERVERS_CHUNK}/serving/**")
+}
+
+/// `follow/*/enroll`: every robot's enrolment queryable.
+pub fn all_enroll() -> String {
+    format!("{ROOT}/*/enroll")
+}
+
+/// `follow/*/cmd`: every robot's commands.
+pub fn all_cmd() -> String {
+    format!("{ROOT}/*/cmd")
 }
 
 /// `follow/*/stereo`: stereo frames of every robot (the server subscribes to this).
@@ -262,5 +293,19 @@ mod tests {
         assert!(server_alive("a/b").is_err());
         assert!(RobotKeys::new("_servers").is_err());
         assert_eq!(all_servers_alive(), "follow/_servers/alive/*");
+    }
+
+    #[test]
+    fn enrolment_command_and_serving_keys() {
+        let r1 = RobotKeys::new("r1").unwrap();
+        assert_eq!(r1.enroll(), "follow/r1/enroll");
+        assert_eq!(all_enroll(), "follow/*/enroll");
+        assert_eq!(all_cmd(), "follow/*/cmd");
+        assert_eq!(
+            serving("ws-a", &r1).unwrap(),
+            "follow/_servers/serving/ws-a/r1"
+        );
+        assert!(serving("a/b", &r1).is_err());
+        assert_eq!(all_serving(), "follow/_servers/serving/**");
     }
 }

@@ -23,9 +23,9 @@
 //! Pure: image and detections in, image out; the service decides when one
 //! is due ([`sf_shared::publish::PreviewPublisher::due`]) and publishes it.
 
-use opencv::core::{Mat, Point, Rect, Scalar};
-use opencv::imgproc;
+use opencv::core::{Mat, Point, Rect, Scalar, Vector};
 use opencv::prelude::*;
+use opencv::{imgcodecs, imgproc};
 use sf_shared::wire::{TargetEstimate, TrackState};
 
 use crate::pose::layout::LimbPair;
@@ -266,7 +266,15 @@ pub fn render_jpeg(
     scene: &PreviewScene<'_>,
 ) -> Result<Vec<u8>, PreviewError> {
     let drawn = draw(image, limbs, scene)?;
-    Ok(crate::fusion::composite::encode_jpeg(&drawn, JPEG_QUALITY)?)
+    Ok(encode_jpeg(&drawn, JPEG_QUALITY)?)
+}
+
+/// JPEG bytes of an 8-bit BGR image at `quality` (OpenCV's encoder).
+pub fn encode_jpeg(image: &Mat, quality: i32) -> opencv::Result<Vec<u8>> {
+    let mut buffer = Vector::<u8>::new();
+    let params = Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, quality]);
+    imgcodecs::imencode(".jpg", image, &mut buffer, &params)?;
+    Ok(buffer.to_vec())
 }
 
 #[cfg(test)]

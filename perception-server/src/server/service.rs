@@ -61,33 +61,6 @@ use crate::fastpath::{CropDetector, FastPathConfig, FastPathError};
 use crate::pose::pipeline::{PoseError, PosePipeline};
 use crate::preview::{self, PreviewScene};
 
-/// The key of the enrolment queryable of a robot: `follow/<robot>/enroll`.
-pub fn enroll_key(robot: &RobotKeys) -> String {
-    format!("{}/{}/enroll", keys::ROOT, robot.robot_id())
-}
-
-/// `follow/*/enroll`: every robot's enrolment queryable.
-pub fn all_enroll() -> String {
-    format!("{}/*/enroll", keys::ROOT)
-}
-
-/// `follow/_servers/serving/<server>/<robot>`: the token a server holds for
-/// each robot it serves, so taps (and tests) see who serves whom.
-pub fn serving_key(server_id: &str, robot: &RobotKeys) -> Result<String, ServiceError> {
-    keys::validate_name("server id", server_id).map_err(|e| declare_error("serving key", e))?;
-    Ok(format!(
-        "{}/{}/serving/{server_id}/{}",
-        keys::ROOT,
-        keys::SERVERS_CHUNK,
-        robot.robot_id()
-    ))
-}
-
-/// `follow/*/cmd`: every robot's commands.
-pub fn all_cmd() -> String {
-    format!("{}/*/cmd", keys::ROOT)
-}
-
 /// Why the server could not start or stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -491,7 +464,8 @@ impl Worker {
                 .wait()
                 .map_err(|e| declare_error(alive_key, e))?;
             let serving = if self.config.server.scale_out {
-                let key = serving_key(&self.server_id, &keys)?;
+                let key = keys::serving(&self.server_id, &keys)
+                    .map_err(|e| declare_error("serving key", e))?;
                 Some(
                     self.session
                         .liveliness()
@@ -1084,15 +1058,15 @@ pub async fn serve(
         .map_err(|e| declare_error(keys::all_stereo(), e))?;
     let cmd_inbox = inbox.clone();
     let _commands = session
-        .declare_subscriber(all_cmd())
+        .declare_subscriber(keys::all_cmd())
         .callback(move |sample| cmd_inbox.on_command(&sample))
         .await
-        .map_err(|e| declare_error(all_cmd(), e))?;
+        .map_err(|e| declare_error(keys::all_cmd(), e))?;
     let queryable = session
-        .declare_queryable(all_enroll())
+        .declare_queryable(keys::all_enroll())
         .await
-        .map_err(|e| declare_error(all_enroll(), e))?;
-    tracing::info!("serving {} and {}", keys::all_stereo(), all_enroll());
+        .map_err(|e| declare_error(keys::all_enroll(), e))?;
+    tracing::info!("serving {} and {}", keys::all_stereo(), keys::all_enroll());
 
     let query_inbox = inbox.clone();
     let queries = async move {

@@ -23,6 +23,8 @@ pub mod publish;
 #[cfg(feature = "zenoh")]
 pub mod session;
 pub mod tap;
+#[cfg(feature = "test-support")]
+pub mod test_support;
 pub mod wire;
 
 /// Nanoseconds since the Unix epoch on this machine's wall clock.

@@ -20,8 +20,11 @@ use sf_shared::wire::{
     RangeMethod, StageTimings, StereoFrame, StereoImages, TargetEstimate, TrackState,
 };
 
+use super::detector::{OnnxPose, PoseDetector};
 use crate::calib::Rectification;
-use crate::fastpath::{CropDetector, CropPlan, FastPathError};
+use crate::fastpath::{
+    plan_crop, plan_tracking, CropDetector, CropPlan, FastPathConfig, FastPathError,
+};
 use crate::fusion::refine::refine_right;
 use crate::fusion::skew::{correct_right_view, shifted, ImageMotion, SkewStats};
 use crate::fusion::{
@@ -487,24 +490,53 @@ pub fn choose_look(
     Ok(())
 }
 
-/// The heavy, shared part: the network, the crop sessions, the rig, the
-/// settings. Built with [`Perception::new`], crops added with
-/// [`Perception::with_crops`].
+/// The heavy, shared part: the pose detector, the rig, the settings and
+/// the crop strategy. Built with [`Perception::new`] (the ONNX Runtime
+/// pipeline; crops added with [`Perception::with_crops`]) or, around any
+/// [`PoseDetector`] (a scripted one in tests), [`Perception::with_detector`]
+/// and [`Perception::with_crop_config`].
 #[derive(Debug)]
-pub struct Perception {
-    pose: PosePipeline,
+pub struct Perception<D: PoseDetector = OnnxPose> {
+    pose: D,
     rig: PinholeRig,
     rectification: Option<Rectification>,
     fusion: FusionConfig,
     ident: IdentConfig,
-    crops: Option<CropDetector>,
+    /// The crop geometry; `None`: every view at full frame.
+    crops: Option<FastPathConfig>,
     strategy: PairStrategy,
 }
 
-impl Perception {
-    /// Both views at full frame on every pair (no crop sessions).
+impl Perception<OnnxPose> {
+    /// The ONNX Runtime pipeline, both views at full frame on every pair
+    /// (no crop sessions).
     pub fn new(
         pose: PosePipeline,
+        rig: PinholeRig,
+        rectification: Option<Rectification>,
+        fusion: FusionConfig,
+        ident: IdentConfig,
+    ) -> Self {
+        Self::with_detector(OnnxPose::new(pose), rig, rectification, fusion, ident)
+    }
+
+    /// With crop sessions and the strategy that uses them.
+    pub fn with_crops(mut self, crops: CropDetector, strategy: PairStrategy) -> Self {
+        let config = crops.config().clone();
+        self.pose = self.pose.with_crops(crops);
+        self.with_crop_config(config, strategy)
+    }
+
+    /// The full-frame pose pipeline (enrolment, the `detect` view of a frame).
+    pub fn pose_mut(&mut self) -> &mut PosePipeline {
+        self.pose.full_mut()
+    }
+}
+
+impl<D: PoseDetector> Perception<D> {
+    /// Around `pose`, both views at full frame on every pair.
+    pub fn with_detector(
+        pose: D,
         rig: PinholeRig,
         rectification: Option<Rectification>,
         fusion: FusionConfig,
@@ -521,9 +553,10 @@ impl Perception {
         }
     }
 
-    /// With crop sessions and the strategy that uses them.
-    pub fn with_crops(mut self, crops: CropDetector, strategy: PairStrategy) -> Self {
-        self.crops = Some(crops);
+    /// Crops planned with `config` (the detector runs them), and the
+    /// strategy that uses them.
+    pub fn with_crop_config(mut self, config: FastPathConfig, strategy: PairStrategy) -> Self {
+        self.crops = Some(config);
         self.strategy = strategy;
         self
     }
@@ -534,7 +567,7 @@ impl Perception {
     }
 
     /// Changes the strategy (the bench alternates them); crop strategies
-    /// need crop sessions, so without them this stays full frame.
+    /// need crops, so without them this stays full frame.
     pub fn set_strategy(&mut self, strategy: PairStrategy) {
         if self.crops.is_some() {
             self.strategy = strategy;
@@ -546,8 +579,13 @@ impl Perception {
         &self.rig
     }
 
-    /// The full-frame pose pipeline (enrolment, the `detect` view of a frame).
-    pub fn pose_mut(&mut self) -> &mut PosePipeline {
+    /// The pose detector.
+    pub fn detector(&self) -> &D {
+        &self.pose
+    }
+
+    /// The pose detector, mutably (people of a frame without a template).
+    pub fn detector_mut(&mut self) -> &mut D {
         &mut self.pose
     }
 
@@ -558,10 +596,13 @@ impl Perception {
 
     /// Input sizes with a live crop session.
     pub fn crop_session_sizes(&self) -> Vec<(u32, u32)> {
-        self.crops
-            .as_ref()
-            .map(CropDetector::session_sizes)
-            .unwrap_or_default()
+        self.pose.crop_session_sizes()
+    }
+
+    /// The right-view crop for a target at `left_bbox_px` in the left view.
+    fn band_plan(&self, left_bbox_px: [f32; 4]) -> Option<CropPlan> {
+        let config = self.crops.as_ref()?;
+        plan_crop(&self.rig, config, self.pose.full_input_px(), left_bbox_px)
     }
 
     /// Processes one complete stereo pair of `robot`: the estimate to publish.
@@ -740,10 +781,14 @@ impl Perception {
     ) -> Result<(Measured, PairPass), FrameError> {
         let why = match look {
             Ok((left_plan, right_plan)) => {
-                let detected = self
-                    .crops
-                    .as_mut()
-                    .map(|crops| crops.detect_pair((left, &left_plan), (right, &right_plan)));
+                let detected = if self.crops.is_some() {
+                    Some(
+                        self.pose
+                            .detect_crop_pair((left, &left_plan), (right, &right_plan)),
+                    )
+                } else {
+                    None
+                };
                 match detected {
                     Some(Ok((l, r))) => {
                         add_pose_times(timings, &l);
@@ -789,14 +834,14 @@ impl Perception {
             .best
             .and_then(|i| left_identity.people.get(i))
             .and_then(Person::bbox)
-            .and_then(|bbox| self.crops.as_ref().and_then(|c| c.plan(&self.rig, bbox)));
-        let on_crop = match (plan, self.crops.as_mut()) {
-            (Some(plan), Some(crops)) => match crops.detect(right, &plan) {
+            .and_then(|bbox| self.band_plan(bbox));
+        let on_crop = match plan {
+            Some(plan) => match self.pose.detect_crop(right, &plan) {
                 Ok(detection) => Some((detection, plan)),
                 Err(FastPathError::Pose(err)) => return Err(FrameError::Pose(err)),
                 Err(_) => None,
             },
-            _ => None,
+            None => None,
         };
         let (right_detection, right_plan): (Detection, Option<CropPlan>) = match on_crop {
             Some((detection, plan)) => (detection, Some(plan)),
@@ -832,7 +877,7 @@ impl Perception {
         capture_ns: u64,
         velocity_px_per_s: Option<(f64, f64)>,
     ) -> Option<(CropPlan, CropPlan)> {
-        let crops = self.crops.as_ref()?;
+        let config = self.crops.as_ref()?;
         let last = robot.last_estimate.as_ref()?;
         let [x, y, w, h] = robot
             .last_target
@@ -841,7 +886,14 @@ impl Perception {
         let dt_s = (capture_ns.saturating_sub(last.capture_ns) as f64 * 1e-9).min(1.0);
         let (vx, vy) = velocity_px_per_s.unwrap_or((0.0, 0.0));
         let predicted = [x + (vx * dt_s) as f32, y + (vy * dt_s) as f32, w, h];
-        crops.plan_tracking(&self.rig, predicted, last.range_m, last.sigma_range_m)
+        plan_tracking(
+            &self.rig,
+            config,
+            self.pose.full_input_px(),
+            predicted,
+            last.range_m,
+            last.sigma_range_m,
+        )
     }
 
     /// The common tail of every pass: skew correction of the right view,
@@ -1095,7 +1147,7 @@ mod tests {
             opencv::core::Scalar::all(120.0),
         )
         .expect("mat");
-        let jpeg = crate::fusion::composite::encode_jpeg(&image, 90).expect("encode");
+        let jpeg = crate::preview::encode_jpeg(&image, 90).expect("encode");
         let back = decode_jpeg(&jpeg, View::Left, 1).expect("decode");
         assert_eq!((back.cols(), back.rows(), back.channels()), (64, 48, 3));
     }
@@ -1192,7 +1244,7 @@ mod tests {
             opencv::core::Scalar::all(90.0),
         )
         .expect("mat");
-        let jpeg = crate::fusion::composite::encode_jpeg(&image, 90).expect("encode");
+        let jpeg = crate::preview::encode_jpeg(&image, 90).expect("encode");
         let (l, r) = decode_pair(&jpeg, &jpeg, 3).expect("pair");
         assert_eq!((l.cols(), r.rows()), (64, 48));
         let err = decode_pair(&jpeg, b"junk", 3).unwrap_err();

@@ -25,7 +25,6 @@ use sf_shared::wire::{Command, Telemetry};
 
 mod http;
 mod live;
-mod scene;
 mod state;
 
 use live::{Channels, LiveOptions, Shared, NODE};
@@ -132,9 +131,11 @@ async fn main() -> anyhow::Result<()> {
 
     let rig = RigConfig::default().pinhole();
     let options = LiveOptions {
-        image_hz: args.image_hz,
-        follow_distance_m: args.follow_distance_m,
-        rig,
+        view: sf_foxglove_view::ViewOptions {
+            image_hz: args.image_hz,
+            follow_distance_m: args.follow_distance_m,
+            rig,
+        },
     };
     let live_session = session.clone();
     let live_shared = shared.clone();

@@ -18,10 +18,7 @@ pub const CHART_POINTS: usize = 1200;
 /// A status older than this is shown as stale (the agent sends 10 a second).
 pub const STATUS_STALE_AFTER: Duration = Duration::from_millis(1000);
 
-/// The node name the perception server's liveliness token carries.
-pub const SERVER_NODE: &str = "perception-server";
-/// The node name of the robot agent.
-pub const AGENT_NODE: &str = "robot-agent";
+pub use sf_foxglove_view::{AGENT_NODE, SERVER_NODE};
 
 /// Why a click on a person is not turned into an enrolment.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -820,18 +820,17 @@ async fn foxglove_client_and_browser_console_against_the_live_demo() {
         "messages that do not decode against their schema: {:?}",
         seen.decode_errors
     );
+    // Exactly the view's channel list (the one recordings are checked against too).
+    let expected: BTreeMap<String, (String, String)> = sf_foxglove_view::channels()
+        .into_iter()
+        .map(|c| (c.topic.to_string(), (c.schema.name, c.message_encoding)))
+        .collect();
+    assert_eq!(seen.advertised, expected, "advertised channels");
     for (topic, schema) in [
         ("/camera/left/image", "foxglove.CompressedImage"),
-        ("/camera/right/image", "foxglove.CompressedImage"),
         ("/camera/left/annotations", "foxglove.ImageAnnotations"),
         ("/scene", "foxglove.SceneUpdate"),
         ("/tf", "foxglove.FrameTransforms"),
-        ("/target", "sf.TargetEstimate"),
-        ("/status", "sf.RobotStatus"),
-        ("/people", "sf.PeopleFrame"),
-        ("/telemetry", "sf.Telemetry"),
-        ("/nodes", "sf.Nodes"),
-        ("/cmd", "sf.Command"),
     ] {
         assert_eq!(
             seen.advertised.get(topic).map(|(s, _)| s.as_str()),

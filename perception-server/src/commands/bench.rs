@@ -36,6 +36,7 @@ use opencv::{imgcodecs, imgproc};
 use sf_shared::geometry::PinholeRig;
 use sf_shared::wire::{self, CameraSettings, StageTimings, StereoFrame, StereoImages, TrackState};
 
+use super::progress::Progress;
 use crate::fastpath::{CropDetector, FastPathConfig};
 use crate::fusion::composite::{encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT};
 use crate::fusion::{FusionConfig, View};
@@ -446,6 +447,7 @@ fn run_ours(
     robots: &mut SetRobots,
     iterations: usize,
     results: &mut SetResults,
+    progress: &mut Progress,
 ) -> Result<()> {
     let rig = *perception.rig();
     let full_area = {
@@ -453,8 +455,18 @@ fn run_ours(
         (w * h) as f64
     };
     let mut sequence = 0;
-    for _ in 0..iterations {
+    for iteration in 0..iterations {
         for (i, pair) in set.pairs.iter().enumerate() {
+            progress.tick(|| {
+                format!(
+                    "{} set: iteration {}/{iterations}, pair {}/{} ({})",
+                    set.name,
+                    iteration + 1,
+                    i + 1,
+                    set.pairs.len(),
+                    pair.name
+                )
+            });
             for (way, robot, samples) in [
                 (Way::Full, &mut robots.full[i], &mut results.full),
                 (Way::Look, &mut robots.look[i], &mut results.look),
@@ -671,6 +683,11 @@ fn mean(values: &[f64]) -> f64 {
 
 /// Runs the command.
 pub fn run(args: Args) -> Result<()> {
+    let mut progress = Progress::new("bench");
+    progress.step(format!(
+        "loading the pose network ({} provider)",
+        args.provider
+    ));
     let provider = provider_of(&args.provider)?;
     let rig = PinholeRig::paper();
     let mut pose_config = PoseConfig::default();
@@ -718,8 +735,11 @@ pub fn run(args: Args) -> Result<()> {
             .join(" ")
     );
 
+    progress.step("encoding the photo set");
     let photos = photo_set(&rig)?;
+    progress.step("rendering the scenario set");
     let (scenario, target_crop, scene) = scenario_set(&rig)?;
+    progress.step("enrolling the target of every pair");
     let sets = [photos, scenario];
     let mut robots: Vec<SetRobots> = Vec::new();
     for set in &sets {
@@ -781,10 +801,11 @@ pub fn run(args: Args) -> Result<()> {
     }
 
     // Warm-up (sessions of every crop size, caches).
+    progress.step("warm-up: one pass over both sets");
     {
         let mut scratch = SetResults::default();
         for (set, list) in sets.iter().zip(robots.iter_mut()) {
-            run_ours(&mut perception, set, list, 1, &mut scratch)?;
+            run_ours(&mut perception, set, list, 1, &mut scratch, &mut progress)?;
         }
     }
 
@@ -793,13 +814,29 @@ pub fn run(args: Args) -> Result<()> {
     let mut peer_error = None;
     let mut ours_rss = None;
     for round in 0..args.rounds.max(1) {
-        eprintln!("round {}: ours", round + 1);
+        progress.step(format!(
+            "round {}/{}: ours, {} iterations per set",
+            round + 1,
+            args.rounds.max(1),
+            args.iterations
+        ));
         for ((set, list), res) in sets.iter().zip(robots.iter_mut()).zip(results.iter_mut()) {
-            run_ours(&mut perception, set, list, args.iterations, res)?;
+            run_ours(
+                &mut perception,
+                set,
+                list,
+                args.iterations,
+                res,
+                &mut progress,
+            )?;
         }
         ours_rss = peak_rss_kb();
         if !args.no_peer && peer_error.is_none() {
-            eprintln!("round {}: peer", round + 1);
+            progress.step(format!(
+                "round {}/{}: peer (tf-pose-estimation, a process of its own)",
+                round + 1,
+                args.rounds.max(1)
+            ));
             match run_peer(&args, &peer_images) {
                 Ok(run) => {
                     peer.per_image_ms.extend(run.per_image_ms);
@@ -815,6 +852,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
 
+    progress.step("tables");
     // Peer per pair: two views at full frame, the median of its per-image
     // totals twice (it does not decode JPEG inside its timing: favours it).
     let peer_pair_ms = 2.0 * median(peer.per_image_ms.clone());
@@ -1037,14 +1075,21 @@ pub fn run(args: Args) -> Result<()> {
         100.0 * worst_rel
     );
 
+    progress.step("preview cost");
     preview_cost(&mut perception, &sets, &mut robots)?;
     if !args.skip_sizes {
+        progress.step("input-size table (one pose network per size)");
         input_size_table(&pose_config, &scene, &target_crop, &rig)?;
     }
     if !args.skip_latency {
+        progress.step(format!(
+            "zenoh loopback latency, {} frames",
+            args.latency_frames
+        ));
         let pair = &sets[1].pairs[6]; // 2 m straight ahead
         latency(&rig, pair, args.latency_frames)?;
     }
+    progress.step("done");
     Ok(())
 }
 

@@ -6,6 +6,7 @@ pub mod calibrate;
 pub mod enroll;
 pub mod identify;
 pub mod locate;
+pub mod progress;
 pub mod record;
 pub mod replay;
 pub mod report;

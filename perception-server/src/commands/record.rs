@@ -5,6 +5,10 @@
 //! perception-server record --connect tcp/ROBOT:7447 --out run.mcap            # follow/**, until Ctrl-C
 //! perception-server record -k 'follow/p3at-1/**' --out run.mcap --duration 60 --template t.json
 //! ```
+//!
+//! Beside the bus keys it writes the Foxglove view topics of one robot
+//! (`--view-robot`, default the first recorded) exactly as `operator-console`
+//! serves them live, so the recording opens with deploy/foxglove/layout.json.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -44,7 +48,22 @@ pub struct Args {
     /// Listen on this zenoh endpoint (repeatable).
     #[arg(short = 'l', long)]
     pub listen: Vec<String>,
+    /// Robot whose Foxglove view topics (`/camera/left/image`, `/scene`,
+    /// ... as `operator-console` serves them live) are written too
+    /// (default: the first robot recorded).
+    #[arg(long, value_name = "ROBOT")]
+    pub view_robot: Option<String>,
+    /// Camera images on the view topics at most this often per camera, as
+    /// the live server's `--image-hz` (the bus topics keep every frame; 0: none).
+    #[arg(long, default_value_t = 5.0)]
+    pub image_hz: f64,
+    /// Follow distance drawn in the view's 3-D scene, metres.
+    #[arg(long, default_value_t = 2.0)]
+    pub follow_distance_m: f64,
 }
+
+/// Liveliness tokens of every robot's nodes (`follow/<r>/alive/<node>`).
+const ALIVE_KEYS: &str = "follow/*/alive/*";
 
 /// `ROBOT=FILE` or `FILE` named `<robot>.json`: the robot and the file.
 fn template_arg(arg: &str) -> anyhow::Result<(String, PathBuf)> {
@@ -78,7 +97,17 @@ async fn record(args: Args) -> anyhow::Result<()> {
         connect: args.connect.clone(),
         ..ZenohSettings::default()
     };
-    let mut writer = McapWriter::create(&args.out)?;
+    anyhow::ensure!(
+        args.image_hz.is_finite() && args.image_hz >= 0.0,
+        "--image-hz must be 0 or more, got {}",
+        args.image_hz
+    );
+    let view = sf_foxglove_view::ViewOptions {
+        image_hz: args.image_hz,
+        follow_distance_m: args.follow_distance_m,
+        rig: sf_shared::config::RigConfig::default().pinhole(),
+    };
+    let mut writer = McapWriter::create(&args.out)?.with_view(args.view_robot.clone(), view);
     for arg in &args.template {
         let (robot, path) = template_arg(arg)?;
         // Loading checks it is a template before it goes into the file.
@@ -89,6 +118,24 @@ async fn record(args: Args) -> anyhow::Result<()> {
     // A bounded queue from zenoh's receive threads to the writer: when the
     // disk falls behind, samples are dropped (and counted), zenoh never stalls.
     let (tx, mut rx) = tokio::sync::mpsc::channel::<zenoh::sample::Sample>(512);
+    // Liveliness of every robot's nodes, for the view's `/nodes`.
+    let (alive_tx, mut alive_rx) = tokio::sync::mpsc::channel::<zenoh::sample::Sample>(64);
+    let alive_overflow = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let alive_subscriber = {
+        let overflow = alive_overflow.clone();
+        session
+            .liveliness()
+            .declare_subscriber(ALIVE_KEYS)
+            .history(true)
+            .callback(move |sample| {
+                if alive_tx.try_send(sample).is_err() {
+                    overflow.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            })
+            .await
+            .map_err(|e| anyhow!("{e}"))
+            .with_context(|| format!("liveliness subscriber {ALIVE_KEYS}"))?
+    };
     let overflow = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let mut subscribers = Vec::new();
     for key in &args.keys {
@@ -119,6 +166,7 @@ async fn record(args: Args) -> anyhow::Result<()> {
     let shutdown = super::run::shutdown_signal();
     tokio::pin!(shutdown);
     let (mut recorded, mut skipped) = (0u64, 0u64);
+    let mut nodes_tick = tokio::time::interval(Duration::from_secs(1));
     loop {
         if args.count.is_some_and(|n| recorded >= n) {
             break;
@@ -128,6 +176,15 @@ async fn record(args: Args) -> anyhow::Result<()> {
         });
         let sample = tokio::select! {
             sample = rx.recv() => match sample { Some(s) => s, None => break },
+            Some(sample) = alive_rx.recv() => {
+                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                writer.record_alive(sample.key_expr().as_str(), alive, sf_shared::unix_time_ns())?;
+                continue;
+            }
+            _ = nodes_tick.tick() => {
+                writer.record_nodes(sf_shared::unix_time_ns())?;
+                continue;
+            }
             () = tokio::time::sleep(wait) => {
                 if deadline.is_some() { break } else { continue }
             }
@@ -146,11 +203,14 @@ async fn record(args: Args) -> anyhow::Result<()> {
         }
     }
     drop(subscribers);
+    drop(alive_subscriber);
+    let view_robot = writer.view_robot().unwrap_or("none").to_string();
     let channels = writer.channels();
     writer.finish()?;
     eprintln!(
-        "perception-server record: {recorded} samples recorded, {skipped} skipped, {} dropped (queue full), {channels} channels",
+        "perception-server record: {recorded} samples recorded, {skipped} skipped, {} dropped (queue full), {channels} channels (Foxglove view of robot {view_robot})",
         overflow.load(std::sync::atomic::Ordering::Relaxed)
+            + alive_overflow.load(std::sync::atomic::Ordering::Relaxed)
     );
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     Ok(())

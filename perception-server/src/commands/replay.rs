@@ -13,8 +13,9 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 
+use super::progress::Progress;
 use crate::ident::Template;
-use crate::recording::replay::{replay, ReplayOptions, Speed};
+use crate::recording::replay::{replay, ReplayOptions, ReplayProgress, Speed};
 use crate::recording::{McapWriter, Recording};
 use crate::server::ServerConfig;
 
@@ -71,8 +72,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--out {} would overwrite the recording",
         out.display()
     );
+    let mut progress = Progress::new("replay");
+    progress.step("building the pipeline (loading the pose network)");
     let mut perception =
         crate::server::service::perception(&config).context("building the pipeline")?;
+    progress.step(format!(
+        "replaying {} at {:?} speed into {}",
+        args.file.display(),
+        args.speed,
+        out.display()
+    ));
     let mut output = McapWriter::create(&out)?;
     let options = ReplayOptions {
         config: &config,
@@ -80,7 +89,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         any_template,
         speed: args.speed,
     };
-    let summary = match replay(&mut perception, &input, &mut output, &options) {
+    let mut on_progress = |p: ReplayProgress| {
+        progress.tick(|| {
+            format!(
+                "{} pairs processed ({} frames, {} messages read)",
+                p.pairs, p.frames, p.messages
+            )
+        })
+    };
+    let summary = match replay(
+        &mut perception,
+        &input,
+        &mut output,
+        &options,
+        &mut on_progress,
+    ) {
         Ok(summary) => summary,
         Err(err) => {
             // Half an output file is worse than none.
@@ -89,7 +112,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             return Err(err).with_context(|| format!("replaying {}", args.file.display()));
         }
     };
+    progress.step(format!(
+        "replayed {} pairs of {} messages; writing the summary of {}",
+        summary.pairs,
+        summary.messages,
+        out.display()
+    ));
     output.finish()?;
+    progress.step("done");
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {

@@ -9,6 +9,14 @@
 //! | `follow/<r>/stereo/left`, `.../right` | `foxglove.CompressedImage` | a stereo frame's JPEG, base64, byte for byte |
 //! | an `image/jpeg` key (the preview) | `foxglove.CompressedImage` | the JPEG |
 //! | `follow/<r>/target/replay` | `sf.TargetEstimate` | an estimate made by `perception-server replay` |
+//! | `follow/<r>/people` | `sf.PeopleFrame` | the people JSON as published |
+//! | the live view's topics (`/camera/left/image`, `/scene`, ...) | theirs ([`sf_foxglove_view::channels`]: protobuf `foxglove.*`, JSON `sf.*`) | what `operator-console` serves live |
+//!
+//! `record` writes the view topics of one robot (`--view-robot`, or the
+//! first one recorded) through [`sf_foxglove_view::View`], the code the live
+//! Foxglove server runs, so a recording opens in Foxglove with the same
+//! layout (deploy/foxglove/layout.json) as the live run. They start with
+//! `/`, bus keys never do; the reader skips them ([`is_view_topic`]).
 //!
 //! Log time is when the recorder received the sample; publish time is the
 //! message's own stamp (capture time of a frame or an estimate). A stereo
@@ -66,6 +74,12 @@ impl RecordingError {
         let context = context.into();
         move |cause| RecordingError::Mcap { context, cause }
     }
+}
+
+/// Whether `topic` is one of the Foxglove view's (they start with `/`,
+/// zenoh keys cannot).
+pub fn is_view_topic(topic: &str) -> bool {
+    topic.starts_with('/')
 }
 
 /// The topic of a stereo frame's image: `<stereo key>/left` or `/right`.

@@ -20,7 +20,7 @@ use sf_shared::wire::{
 };
 
 use super::schema::{message_schema_name, COMPRESSED_IMAGE, TEMPLATE_MEDIA_TYPE};
-use super::{RecordingError, REPLAY_CHUNK};
+use super::{is_view_topic, RecordingError, REPLAY_CHUNK};
 
 /// Largest record (a chunk, or an attachment) read into memory; a larger
 /// one is an error (a hostile length field must not allocate gigabytes).
@@ -387,6 +387,11 @@ impl Entries {
         let json = |data: &[u8]| -> Result<serde_json::Value, RecordingError> {
             serde_json::from_slice(data).map_err(|e| bad(format!("not JSON: {e}")))
         };
+        if is_view_topic(topic) {
+            // The Foxglove view of the run (`/camera/left/image`, `/target`,
+            // ...): the same messages again, drawn; the bus topics are the record.
+            return Ok(Decoded::Other);
+        }
         if schema == message_schema_name("StereoFrame") {
             let view: FrameView = serde_json::from_value(json(&message.data)?)
                 .map_err(|e| bad(format!("not a stereo frame view: {e}")))?;

@@ -218,13 +218,26 @@ impl Replayer<'_> {
     }
 }
 
+/// How far a replay is, for progress lines.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ReplayProgress {
+    /// Messages read so far.
+    pub messages: u64,
+    /// Stereo frames rebuilt so far.
+    pub frames: u64,
+    /// Pairs processed so far.
+    pub pairs: u64,
+}
+
 /// Replays `input` through `perception` into `output` (a copy of `input`
 /// plus the new estimates; an earlier replay's estimates are not copied).
+/// `progress` is called after every message (it decides what to print).
 pub fn replay<W: Write + Seek>(
     perception: &mut Perception,
     input: &Recording,
     output: &mut McapWriter<W>,
     options: &ReplayOptions<'_>,
+    progress: &mut dyn FnMut(ReplayProgress),
 ) -> Result<ReplaySummary, RecordingError> {
     let mut attached = BTreeMap::new();
     for (robot, text) in input.templates() {
@@ -258,6 +271,11 @@ pub fn replay<W: Write + Seek>(
     let (mut messages, mut frames, mut pairs) = (0u64, 0u64, 0u64);
     let mut entries = input.entries()?;
     for entry in entries.by_ref() {
+        progress(ReplayProgress {
+            messages,
+            frames,
+            pairs,
+        });
         let entry = entry?;
         messages += 1;
         let topic = entry.message.channel.topic.as_str();

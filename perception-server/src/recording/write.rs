@@ -7,6 +7,7 @@ use std::path::Path;
 
 use base64::Engine as _;
 use serde_json::{json, Value};
+use sf_foxglove_view::{Sink, View, ViewOptions};
 use sf_shared::wire::{AnyMessage, StereoFrame, StereoImages, TargetEstimate, BINCODE_MIME, MAGIC};
 
 use super::schema::{
@@ -14,6 +15,11 @@ use super::schema::{
     COMPRESSED_IMAGE, MESSAGE_ENCODING, SCHEMA_ENCODING, TEMPLATE_MEDIA_TYPE,
 };
 use super::{image_topic, template_attachment, RecordingError};
+
+/// Last key chunk of a robot's people (`follow/<r>/people`).
+const PEOPLE_CHUNK: &str = "people";
+/// Last key chunk of a robot's commands (`follow/<r>/cmd`).
+const CMD_CHUNK: &str = "cmd";
 
 /// What [`McapWriter::record_sample`] did with a zenoh sample.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -29,10 +35,47 @@ pub enum SampleOutcome {
 /// An MCAP file being written: one channel per topic, one schema per name.
 pub struct McapWriter<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    schemas: HashMap<String, u16>,
+    schemas: HashMap<(String, String, Vec<u8>), u16>,
     channels: HashMap<String, u16>,
     sequence: u32,
     messages: u64,
+    view: Option<RobotView>,
+}
+
+/// The Foxglove view topics of one robot, written beside the bus topics
+/// by the same code the live server uses ([`sf_foxglove_view`]).
+#[derive(Debug)]
+struct RobotView {
+    /// The robot it follows: set, or the first one recorded.
+    robot: Option<String>,
+    view: View,
+}
+
+/// The robot of a bus key `follow/<robot>/...`.
+fn robot_of(key: &str) -> Option<&str> {
+    let mut chunks = key.split('/');
+    (chunks.next() == Some("follow"))
+        .then(|| chunks.next())
+        .flatten()
+}
+
+/// [`McapWriter`] as the view's sink: every message logged at `log_ns`.
+struct ViewSink<'a, W: Write + Seek> {
+    writer: &'a mut McapWriter<W>,
+    log_ns: u64,
+}
+
+impl<W: Write + Seek> Sink for ViewSink<'_, W> {
+    type Error = RecordingError;
+
+    fn log(
+        &mut self,
+        topic: &'static str,
+        data: &[u8],
+        publish_ns: u64,
+    ) -> Result<(), Self::Error> {
+        self.writer.write_view(topic, data, self.log_ns, publish_ns)
+    }
 }
 
 impl<W: Write + Seek> std::fmt::Debug for McapWriter<W> {
@@ -71,7 +114,130 @@ impl<W: Write + Seek> McapWriter<W> {
             channels: HashMap::new(),
             sequence: 0,
             messages: 0,
+            view: None,
         })
+    }
+
+    /// Also writes the Foxglove view topics (those the live server
+    /// advertises) of `robot`, or of the first robot recorded when `None`.
+    pub fn with_view(mut self, robot: Option<String>, options: ViewOptions) -> Self {
+        self.view = Some(RobotView {
+            robot,
+            view: View::new(options),
+        });
+        self
+    }
+
+    /// The robot whose view topics are written, once known.
+    pub fn view_robot(&self) -> Option<&str> {
+        self.view.as_ref().and_then(|v| v.robot.as_deref())
+    }
+
+    /// Runs `f` on the view if `key` is of the view's robot (choosing the
+    /// robot on the first key that names one).
+    fn with_view_of<F>(&mut self, key: &str, log_ns: u64, f: F) -> Result<(), RecordingError>
+    where
+        F: FnOnce(&mut View, &mut ViewSink<'_, W>) -> Result<(), RecordingError>,
+    {
+        let Some(robot) = robot_of(key) else {
+            return Ok(());
+        };
+        let Some(mut state) = self.view.take() else {
+            return Ok(());
+        };
+        if state.robot.is_none() {
+            state.robot = Some(robot.to_string());
+        }
+        let result = if state.robot.as_deref() == Some(robot) {
+            let mut sink = ViewSink {
+                writer: self,
+                log_ns,
+            };
+            f(&mut state.view, &mut sink)
+        } else {
+            Ok(())
+        };
+        self.view = Some(state);
+        result
+    }
+
+    /// A liveliness change of `follow/<robot>/alive/<node>`: `/nodes`.
+    pub fn record_alive(
+        &mut self,
+        key: &str,
+        alive: bool,
+        log_ns: u64,
+    ) -> Result<(), RecordingError> {
+        let Some(node) = key.rsplit('/').next().map(str::to_string) else {
+            return Ok(());
+        };
+        self.with_view_of(key, log_ns, |view, sink| {
+            view.on_alive(sink, &node, alive, log_ns)
+        })
+    }
+
+    /// The live nodes again (once a second, as the live server does).
+    pub fn record_nodes(&mut self, log_ns: u64) -> Result<(), RecordingError> {
+        let Some(robot) = self.view_robot().map(str::to_string) else {
+            return Ok(());
+        };
+        self.with_view_of(&format!("follow/{robot}"), log_ns, |view, sink| {
+            view.publish_nodes(sink, log_ns)
+        })
+    }
+
+    /// Writes one message of a view topic, declaring its channel from the
+    /// topic's spec (the live server's) the first time.
+    pub fn write_view(
+        &mut self,
+        topic: &'static str,
+        data: &[u8],
+        log_ns: u64,
+        publish_ns: u64,
+    ) -> Result<(), RecordingError> {
+        let channel_id = match self.channels.get(topic) {
+            Some(id) => *id,
+            None => {
+                let spec =
+                    sf_foxglove_view::channel(topic).ok_or_else(|| RecordingError::BadMessage {
+                        topic: topic.to_string(),
+                        index: self.messages,
+                        reason: "not a view topic".into(),
+                    })?;
+                self.channel(
+                    topic,
+                    &spec.message_encoding,
+                    &spec.schema.name,
+                    &spec.schema.encoding,
+                    || spec.schema.data.to_vec(),
+                )?
+            }
+        };
+        self.write_on(channel_id, topic, data, log_ns, publish_ns)
+    }
+
+    fn write_on(
+        &mut self,
+        channel_id: u16,
+        topic: &str,
+        data: &[u8],
+        log_ns: u64,
+        publish_ns: u64,
+    ) -> Result<(), RecordingError> {
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id,
+                    sequence: self.sequence,
+                    log_time: log_ns,
+                    publish_time: publish_ns,
+                },
+                data,
+            )
+            .map_err(RecordingError::mcap(format!("writing on {topic}")))?;
+        self.messages += 1;
+        Ok(())
     }
 
     /// Channels declared so far.
@@ -87,26 +253,36 @@ impl<W: Write + Seek> McapWriter<W> {
     fn channel(
         &mut self,
         topic: &str,
+        message_encoding: &str,
         schema_name: &str,
+        schema_encoding: &str,
         schema: impl FnOnce() -> Vec<u8>,
     ) -> Result<u16, RecordingError> {
         if let Some(id) = self.channels.get(topic) {
             return Ok(*id);
         }
-        let schema_id = match self.schemas.get(schema_name) {
+        // One schema record per distinct schema: a bus topic and a view
+        // topic may share a name (`foxglove.CompressedImage` as JSON and as
+        // protobuf, `sf.TargetEstimate` with different field lists).
+        let key = (
+            schema_name.to_string(),
+            schema_encoding.to_string(),
+            schema(),
+        );
+        let schema_id = match self.schemas.get(&key) {
             Some(id) => *id,
             None => {
                 let id = self
                     .writer
-                    .add_schema(schema_name, SCHEMA_ENCODING, &schema())
+                    .add_schema(schema_name, schema_encoding, &key.2)
                     .map_err(RecordingError::mcap(format!("adding schema {schema_name}")))?;
-                self.schemas.insert(schema_name.to_string(), id);
+                self.schemas.insert(key, id);
                 id
             }
         };
         let id = self
             .writer
-            .add_channel(schema_id, topic, MESSAGE_ENCODING, &Default::default())
+            .add_channel(schema_id, topic, message_encoding, &Default::default())
             .map_err(RecordingError::mcap(format!("adding channel {topic}")))?;
         self.channels.insert(topic.to_string(), id);
         Ok(id)
@@ -123,21 +299,14 @@ impl<W: Write + Seek> McapWriter<W> {
         log_ns: u64,
         publish_ns: u64,
     ) -> Result<(), RecordingError> {
-        let channel_id = self.channel(topic, schema_name, || schema().to_string().into_bytes())?;
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer
-            .write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id,
-                    sequence: self.sequence,
-                    log_time: log_ns,
-                    publish_time: publish_ns,
-                },
-                body,
-            )
-            .map_err(RecordingError::mcap(format!("writing on {topic}")))?;
-        self.messages += 1;
-        Ok(())
+        let channel_id = self.channel(
+            topic,
+            MESSAGE_ENCODING,
+            schema_name,
+            SCHEMA_ENCODING,
+            || schema().to_string().into_bytes(),
+        )?;
+        self.write_on(channel_id, topic, body, log_ns, publish_ns)
     }
 
     /// Writes a JPEG as `foxglove.CompressedImage` stamped `stamp_ns`.
@@ -187,7 +356,13 @@ impl<W: Write + Seek> McapWriter<W> {
         if let AnyMessage::StereoFrame(frame) = message {
             self.write_frame_images(key, frame, log_ns)?;
         }
-        Ok(())
+        self.with_view_of(key, log_ns, |view, sink| match message {
+            AnyMessage::StereoFrame(m) => view.on_stereo(sink, m, log_ns),
+            AnyMessage::TargetEstimate(m) => view.on_target(sink, m, log_ns),
+            AnyMessage::RobotStatus(m) => view.on_status(sink, m, log_ns),
+            AnyMessage::Command(m) => view.on_command(sink, m),
+            AnyMessage::Telemetry(m) => view.on_telemetry(sink, m),
+        })
     }
 
     fn write_frame_images(
@@ -253,31 +428,69 @@ impl<W: Write + Seek> McapWriter<W> {
             self.write_jpeg(key, key, payload, log_ns, log_ns)?;
             return Ok(SampleOutcome::Recorded);
         }
+        let last_chunk = key.rsplit('/').next();
+        if last_chunk == Some(PEOPLE_CHUNK) {
+            // The people of a frame are JSON on their key (docs/operator.md):
+            // recorded as they came, after they read as a people frame.
+            return match sf_shared::people::decode(payload) {
+                Ok(frame) => {
+                    let schema_name = message_schema_name("PeopleFrame");
+                    self.write_json(
+                        key,
+                        &schema_name,
+                        || {
+                            let view = serde_json::to_value(&frame).unwrap_or_default();
+                            schema_from_view(&schema_name, &view)
+                        },
+                        payload,
+                        log_ns,
+                        frame.capture_ns,
+                    )?;
+                    self.with_view_of(key, log_ns, |view, sink| view.on_people(sink, &frame))?;
+                    Ok(SampleOutcome::Recorded)
+                }
+                Err(err) => Ok(SampleOutcome::Skipped(format!("people: {err}"))),
+            };
+        }
+        if last_chunk == Some(CMD_CHUNK) {
+            // A command typed as JSON (`zenoh put`) is recorded as one sent
+            // in binary: the same decoder the agent uses.
+            return match sf_shared::tap::decode_command(payload, encoding) {
+                Ok((command, _)) => {
+                    self.write_message(key, &AnyMessage::Command(command), log_ns)?;
+                    Ok(SampleOutcome::Recorded)
+                }
+                Err(err) => Ok(SampleOutcome::Skipped(format!("command: {err}"))),
+            };
+        }
         Ok(SampleOutcome::Skipped(format!("encoding {encoding:?}")))
     }
 
     /// Copies a message of another recording with its times and schema.
     pub fn copy(&mut self, message: &mcap::Message<'_>) -> Result<(), RecordingError> {
         let channel = &message.channel;
-        let (schema_name, schema_data) = match &channel.schema {
-            Some(schema) => (schema.name.clone(), schema.data.to_vec()),
-            None => (String::new(), Vec::new()),
+        let (schema_name, schema_encoding, schema_data) = match &channel.schema {
+            Some(schema) => (
+                schema.name.clone(),
+                schema.encoding.clone(),
+                schema.data.to_vec(),
+            ),
+            None => (String::new(), String::new(), Vec::new()),
         };
-        let channel_id = self.channel(&channel.topic, &schema_name, || schema_data)?;
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer
-            .write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id,
-                    sequence: self.sequence,
-                    log_time: message.log_time,
-                    publish_time: message.publish_time,
-                },
-                &message.data,
-            )
-            .map_err(RecordingError::mcap(format!("copying {}", channel.topic)))?;
-        self.messages += 1;
-        Ok(())
+        let channel_id = self.channel(
+            &channel.topic,
+            &channel.message_encoding,
+            &schema_name,
+            &schema_encoding,
+            || schema_data,
+        )?;
+        self.write_on(
+            channel_id,
+            &channel.topic,
+            &message.data,
+            message.log_time,
+            message.publish_time,
+        )
     }
 
     /// Attaches the template `robot` was served with (its JSON text).

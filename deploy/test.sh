@@ -25,6 +25,9 @@ stage() {
 # Every test runs, so setup also builds the REST router that
 # tests/tests/rest_tap.rs needs (~10 CPU-minutes cold, seconds after).
 export SF_REST_ROUTER=${SF_REST_ROUTER:-1}
+# A test whose input (model, image, tool) is missing fails instead of passing
+# with a SKIP line (docs/setup.md); SF_REQUIRE_INPUTS=0 opts out.
+export SF_REQUIRE_INPUTS=${SF_REQUIRE_INPUTS:-1}
 stage setup bash deploy/setup.sh
 [[ -x $HOME/.cargo/bin/cargo ]] && export PATH="$HOME/.cargo/bin:$PATH"
 if [[ ${CI:-} == true ]]; then

@@ -52,6 +52,7 @@ use perception_server::ident::{
 };
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
 use perception_server::pose::Person;
+use sf_shared::test_support::workspace_root;
 
 const OPENCV_SAMPLES: &str = "/usr/share/doc/opencv-doc/examples/data";
 const SCENES: [&str; 7] = [
@@ -63,11 +64,6 @@ const SCENES: [&str; 7] = [
     "vtest.avi:600",
     "basketball1.png",
 ];
-
-fn workspace_root() -> PathBuf {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    manifest.parent().unwrap_or(manifest).to_path_buf()
-}
 
 fn resolve(source: &str) -> Option<String> {
     let (file, frame) = match source.rsplit_once(':') {
@@ -394,11 +390,9 @@ fn lookalike(image: &Mat, person: &Person, change: Change) -> Result<Mat> {
 
 fn main() -> Result<()> {
     let model = workspace_root().join("models/openpose-mobilenet-thin.onnx");
-    if !model.is_file() {
-        println!(
-            "SKIP ident_sweep: {} missing (run `bash deploy/setup.sh`)",
-            model.display()
-        );
+    if sf_shared::test_support::require_file("ident_sweep", &model, sf_shared::test_support::SETUP)
+        .is_none()
+    {
         return Ok(());
     }
     let args: Vec<String> = std::env::args()

@@ -29,6 +29,7 @@ use perception_server::pose::layout::BodyLayout;
 use perception_server::pose::model::ModelConfig;
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
 use serde_json::Value;
+use sf_shared::test_support::workspace_root;
 
 const OPENCV_SAMPLES: &str = "/usr/share/doc/opencv-doc/examples/data";
 
@@ -39,11 +40,6 @@ const IMAGES: [(&str, &str); 4] = [
     ("bus", "bus.jpg"),
     ("vtest100", "vtest.avi:100"),
 ];
-
-fn workspace_root() -> PathBuf {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    manifest.parent().unwrap_or(manifest).to_path_buf()
-}
 
 /// `NAME.ext[:FRAME]` resolved against opencv-doc's samples, then `test-data/`.
 fn resolve(source: &str) -> Result<String> {

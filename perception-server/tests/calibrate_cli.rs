@@ -11,6 +11,7 @@ use std::process::Command;
 use opencv::core::{Point2f, Size, Vector};
 use perception_server::calib::StereoCalibration;
 use perception_server::fusion::View;
+use sf_shared::test_support::{missing_files, require_inputs, SETUP};
 
 const SAMPLES: &str = "/usr/share/doc/opencv-doc/examples/data";
 
@@ -37,8 +38,8 @@ fn corners(path: &Path) -> Vec<(f64, f64)> {
 
 #[test]
 fn calibrate_finds_a_horizontal_rig_that_rectifies_the_pairs() {
-    if !Path::new(SAMPLES).join("left01.jpg").is_file() {
-        eprintln!("SKIP calibrate_cli: {SAMPLES}/left01.jpg missing (run `bash deploy/setup.sh`)");
+    let samples = [Path::new(SAMPLES).join("left01.jpg")];
+    if !require_inputs("calibrate_cli", &missing_files(&samples), SETUP) {
         return;
     }
     let dir = tempfile::tempdir().expect("temp dir");
@@ -127,8 +128,8 @@ fn calibrate_finds_a_horizontal_rig_that_rectifies_the_pairs() {
 
 #[test]
 fn calibrate_refuses_images_without_a_board() {
-    if !Path::new(SAMPLES).join("messi5.jpg").is_file() {
-        eprintln!("SKIP calibrate_cli: {SAMPLES}/messi5.jpg missing (run `bash deploy/setup.sh`)");
+    let samples = [Path::new(SAMPLES).join("messi5.jpg")];
+    if !require_inputs("calibrate_cli", &missing_files(&samples), SETUP) {
         return;
     }
     let dir = tempfile::tempdir().expect("temp dir");

@@ -15,18 +15,6 @@ fn run(command: &str, args: &[&str]) -> Output {
         .expect("run perception-server")
 }
 
-fn model_present(test: &str) -> bool {
-    let model = common::workspace_root().join("models/openpose-mobilenet-thin.onnx");
-    let present = model.is_file();
-    if !present {
-        eprintln!(
-            "SKIP {test}: {} is missing (run `bash deploy/setup.sh`)",
-            model.display()
-        );
-    }
-    present
-}
-
 fn image(name: &str) -> String {
     common::real_image(name).to_string_lossy().to_string()
 }
@@ -51,7 +39,7 @@ fn enroll(args: &[&str], out: &Path) -> Output {
 
 #[test]
 fn enroll_then_identify_finds_the_enrolled_person() {
-    if !model_present("enroll_then_identify_finds_the_enrolled_person") {
+    if !common::model_present("enroll_then_identify_finds_the_enrolled_person") {
         return;
     }
     let dir = tempfile::tempdir().expect("dir");
@@ -102,7 +90,7 @@ fn enroll_then_identify_finds_the_enrolled_person() {
 
 #[test]
 fn a_grey_image_says_no_colour_information() {
-    if !model_present("a_grey_image_says_no_colour_information") {
+    if !common::model_present("a_grey_image_says_no_colour_information") {
         return;
     }
     let dir = tempfile::tempdir().expect("dir");
@@ -135,7 +123,7 @@ fn a_grey_image_says_no_colour_information() {
 
 #[test]
 fn bad_inputs_fail_with_one_line() {
-    if !model_present("bad_inputs_fail_with_one_line") {
+    if !common::model_present("bad_inputs_fail_with_one_line") {
         return;
     }
     let dir = tempfile::tempdir().expect("dir");

@@ -19,19 +19,6 @@ use perception_server::ident::{
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
 use perception_server::pose::Person;
 
-fn model_present(test: &str) -> bool {
-    let model = common::workspace_root().join("models/openpose-mobilenet-thin.onnx");
-    if model.is_file() {
-        true
-    } else {
-        eprintln!(
-            "SKIP {test}: {} is missing (run `bash deploy/setup.sh`)",
-            model.display()
-        );
-        false
-    }
-}
-
 struct Scene {
     image: Mat,
     people: Vec<Person>,
@@ -99,7 +86,7 @@ fn show(decision: &Decision) -> String {
 
 #[test]
 fn a_template_from_bus_picks_that_person_again_and_rejects_the_others() {
-    if !model_present("a_template_from_bus_picks_that_person_again") {
+    if !common::model_present("a_template_from_bus_picks_that_person_again") {
         return;
     }
     let scene = scene("bus.jpg");
@@ -134,7 +121,7 @@ fn a_template_from_bus_picks_that_person_again_and_rejects_the_others() {
 
 #[test]
 fn the_target_survives_gamma_gain_and_colour_casts_where_the_paper_fails() {
-    if !model_present("the_target_survives_gamma_gain_and_colour_casts") {
+    if !common::model_present("the_target_survives_gamma_gain_and_colour_casts") {
         return;
     }
     for name in ["bus.jpg", "messi5.jpg"] {
@@ -202,7 +189,7 @@ fn the_target_survives_gamma_gain_and_colour_casts_where_the_paper_fails() {
 
 #[test]
 fn a_grey_image_has_no_colour_information() {
-    if !model_present("a_grey_image_has_no_colour_information") {
+    if !common::model_present("a_grey_image_has_no_colour_information") {
         return;
     }
     let grey = scene("basketball1.png");
@@ -243,7 +230,7 @@ fn a_grey_image_has_no_colour_information() {
 
 #[test]
 fn look_alikes_are_ambiguous_never_a_confident_wrong_match() {
-    if !model_present("look_alikes_are_ambiguous") {
+    if !common::model_present("look_alikes_are_ambiguous") {
         return;
     }
     let scene = scene("bus.jpg");
@@ -300,7 +287,7 @@ fn look_alikes_are_ambiguous_never_a_confident_wrong_match() {
 
 #[test]
 fn two_men_in_dark_suits_are_never_confused() {
-    if !model_present("two_men_in_dark_suits_are_never_confused") {
+    if !common::model_present("two_men_in_dark_suits_are_never_confused") {
         return;
     }
     // zidane.jpg: two men in black suits and white shirts.

@@ -1,7 +1,8 @@
 //! The real `mobilenet_thin` model through ONNX Runtime on real images:
 //! output shape and channel content, batching, wrong models, execution
-//! providers. Needs `bash deploy/setup.sh` (library and model); without it
-//! these tests fail with a message saying so.
+//! providers. Needs `bash deploy/setup.sh` (library and model); without the
+//! model these tests fail naming it in CI and under `deploy/test.sh`, and
+//! print a SKIP line for a developer (`sf_shared::test_support`).
 
 mod common;
 
@@ -26,6 +27,9 @@ fn channel_max(maps: &PoseMaps<'_>, channel: usize) -> f32 {
 
 #[test]
 fn output_has_57_channels_at_stride_8_and_sane_values() {
+    if !common::model_present("inference output_has_57_channels_at_stride_8_and_sane_values") {
+        return;
+    }
     let mut net = net();
     let image = common::read_bgr(&common::real_image("basketball1.png"));
     let timing = net.run(&[&image]).expect("inference");
@@ -54,6 +58,9 @@ fn output_has_57_channels_at_stride_8_and_sane_values() {
 
 #[test]
 fn an_empty_scene_has_no_strong_part_peaks() {
+    if !common::model_present("inference an_empty_scene_has_no_strong_part_peaks") {
+        return;
+    }
     let mut net = net();
     let image = common::read_bgr(&common::real_image("aloeL.jpg"));
     net.run(&[&image]).expect("inference");
@@ -69,6 +76,9 @@ fn an_empty_scene_has_no_strong_part_peaks() {
 
 #[test]
 fn a_pair_runs_as_one_batch_and_matches_single_runs() {
+    if !common::model_present("inference a_pair_runs_as_one_batch_and_matches_single_runs") {
+        return;
+    }
     let mut net = net();
     let left = common::read_bgr(&common::real_image("basketball1.png"));
     let right = common::read_bgr(&common::real_image("messi5.jpg"));
@@ -96,9 +106,12 @@ fn a_pair_runs_as_one_batch_and_matches_single_runs() {
 
 #[test]
 fn a_model_that_does_not_match_its_description_is_refused() {
+    if !common::model_present("inference a_model_that_does_not_match_its_description_is_refused") {
+        return;
+    }
     let model = ModelConfig {
         preset: Preset::CmuBody25,
-        path: Some(common::workspace_root().join("models/openpose-mobilenet-thin.onnx")),
+        path: Some(common::workspace_root().join(common::MODEL)),
         ..ModelConfig::default()
     };
     let err =
@@ -127,6 +140,9 @@ fn a_file_that_is_not_a_model_is_a_clear_error() {
 
 #[test]
 fn cpu_thread_count_is_configurable() {
+    if !common::model_present("inference cpu_thread_count_is_configurable") {
+        return;
+    }
     let runtime = RuntimeConfig {
         intra_threads: 1,
         ..RuntimeConfig::default()
@@ -142,6 +158,9 @@ fn cpu_thread_count_is_configurable() {
 /// a CPU-only machine or library it must say clearly that it cannot.
 #[test]
 fn cuda_is_used_or_reported_unavailable() {
+    if !common::model_present("inference cuda_is_used_or_reported_unavailable") {
+        return;
+    }
     for provider in [Provider::Cuda, Provider::Tensorrt] {
         let runtime = RuntimeConfig {
             provider,

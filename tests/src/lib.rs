@@ -3,15 +3,12 @@
 //! that cannot outlive a failed test.
 
 use std::path::{Path, PathBuf};
-use std::process::Child;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
-/// The workspace root.
-pub fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| PathBuf::from("."))
-}
+pub use sf_shared::test_support::{
+    missing_files, require_file, require_inputs, workspace_root, SETUP,
+};
 
 /// Debian's opencv-doc sample data (real images and video).
 pub const OPENCV_SAMPLES: &str = "/usr/share/doc/opencv-doc/examples/data";
@@ -21,7 +18,8 @@ pub const BACKGROUND: &str = "/usr/share/doc/opencv-doc/examples/data/building.j
 
 /// What a test that runs the real network on composited real people needs
 /// and lacks: the model, ONNX Runtime's path, the person photo and
-/// [`BACKGROUND`]. Such a test skips loudly, naming these, when any is missing.
+/// [`BACKGROUND`]. Such a test calls [`require_inputs`] with these: a
+/// failure in CI (and under `deploy/test.sh`), a loud skip otherwise.
 pub fn missing_model_inputs() -> Vec<PathBuf> {
     let root = workspace_root();
     [
@@ -75,4 +73,126 @@ pub fn workspace_binary(name: &str) -> PathBuf {
         .map(Path::to_path_buf)
         .unwrap_or_default();
     dir.join(name)
+}
+
+/// The `perception-server` binary for a test that runs the real network:
+/// `None` (after [`require_inputs`]'s SKIP line) when the model inputs are
+/// missing; panics when the binary is not built.
+pub fn server_binary(test: &str) -> Option<PathBuf> {
+    let missing: Vec<String> = missing_model_inputs()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    if !require_inputs(test, &missing, SETUP) {
+        return None;
+    }
+    let bin = workspace_binary("perception-server");
+    assert!(
+        bin.is_file(),
+        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`; deploy/test.sh does)",
+        bin.display()
+    );
+    Some(bin)
+}
+
+/// A zenoh endpoint on a free loopback port: `tcp/127.0.0.1:<port>`.
+pub fn loopback_endpoint() -> String {
+    let port = sf_shared::session::free_loopback_port().expect("free port");
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// One `perception-server run` process of a test: its config and log in
+/// the test's folder, killed when dropped.
+#[derive(Debug)]
+pub struct ServerFixture {
+    /// The process.
+    pub process: KillOnDrop,
+    /// Its config file.
+    pub config: PathBuf,
+    /// Its log (stderr, `RUST_LOG=info`).
+    pub log_path: PathBuf,
+}
+
+impl ServerFixture {
+    /// Writes `config_toml` to `<dir>/<name>.toml` and runs `bin run
+    /// --config` on it with `args` and `envs`, logging to `<dir>/<name>.log`.
+    pub fn start(
+        bin: &Path,
+        dir: &Path,
+        name: &str,
+        config_toml: &str,
+        args: &[&str],
+        envs: &[(&str, &str)],
+    ) -> Self {
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(&config, config_toml)
+            .unwrap_or_else(|e| panic!("writing {}: {e}", config.display()));
+        let log_path = dir.join(format!("{name}.log"));
+        let log = std::fs::File::create(&log_path)
+            .unwrap_or_else(|e| panic!("creating {}: {e}", log_path.display()));
+        let child = Command::new(bin)
+            .args(["run", "--config"])
+            .arg(&config)
+            .args(args)
+            .env("RUST_LOG", "info")
+            .envs(envs.iter().copied())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        Self {
+            process: KillOnDrop(child),
+            config,
+            log_path,
+        }
+    }
+
+    /// What it has logged so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log_path).unwrap_or_default()
+    }
+
+    /// [`ServerFixture::log`] as a closure that does not borrow the fixture
+    /// (for assertion messages while the process is waited on).
+    pub fn log_reader(&self) -> impl Fn() -> String + Clone {
+        let path = self.log_path.clone();
+        move || std::fs::read_to_string(&path).unwrap_or_default()
+    }
+}
+
+/// Live liveliness tokens on `key` (a wildcard counts each).
+pub async fn live_tokens(session: &zenoh::Session, key: &str) -> usize {
+    let Ok(replies) = session
+        .liveliness()
+        .get(key)
+        .timeout(Duration::from_secs(2))
+        .await
+    else {
+        return 0;
+    };
+    let mut alive = 0;
+    while let Ok(reply) = replies.recv_async().await {
+        alive += usize::from(reply.result().is_ok());
+    }
+    alive
+}
+
+/// Waits until `key` has at least `count` live tokens; panics after
+/// `within` with `log()` (the server's log) in the message.
+pub async fn wait_for_tokens(
+    session: &zenoh::Session,
+    key: &str,
+    count: usize,
+    within: Duration,
+    log: impl Fn() -> String,
+) {
+    let deadline = Instant::now() + within;
+    while live_tokens(session, key).await < count {
+        assert!(
+            Instant::now() < deadline,
+            "fewer than {count} liveliness tokens on {key} after {within:?}; the server's log:\n{}",
+            log()
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
 }

@@ -478,7 +478,11 @@ fn setup_checks_the_sdists_hash_before_anything_reads_it() {
             .is_ok()
     });
     let Some(python) = python else {
-        eprintln!("SKIP the fetch_verified.py part: no python3");
+        e2e_tests::require_inputs(
+            "deploy_configs fetch_verified.py part",
+            &["python3".to_string()],
+            "apt-get install python3",
+        );
         return;
     };
     let dir = tempfile::tempdir().expect("temp dir");

@@ -22,10 +22,13 @@
 //! workspace binaries (`cargo build --workspace --bins`).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{missing_model_inputs, workspace_binary, workspace_root, KillOnDrop, BACKGROUND};
+use e2e_tests::{
+    loopback_endpoint, server_binary, wait_for_tokens, workspace_binary, workspace_root,
+    KillOnDrop, ServerFixture, BACKGROUND,
+};
 use opencv::prelude::*;
 use perception_server::fusion::composite::{
     encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
@@ -162,17 +165,9 @@ fn ranges_on(file: &Path, topic: &str) -> Vec<(u64, Option<f64>)> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
-    let missing = missing_model_inputs();
-    if !missing.is_empty() {
-        eprintln!("SKIP mcap_replay: missing {missing:?} (run `bash deploy/setup.sh`)");
+    let Some(server_bin) = server_binary("mcap_replay") else {
         return;
-    }
-    let server_bin = workspace_binary("perception-server");
-    assert!(
-        server_bin.is_file(),
-        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`; deploy/test.sh does)",
-        server_bin.display()
-    );
+    };
     let dir = tempfile::tempdir().expect("temp dir");
     let (left_jpeg, right_jpeg, left_png) = scene(dir.path());
     let jpegs = (left_jpeg, right_jpeg);
@@ -190,30 +185,14 @@ async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
 
     // 2. Server and recorder. zenoh peers do not forward for each other, so
     // the recorder listens for the test's session and dials the server.
-    let server_endpoint = format!(
-        "tcp/127.0.0.1:{}",
-        sf_shared::session::free_loopback_port().expect("port")
-    );
-    let recorder_endpoint = format!(
-        "tcp/127.0.0.1:{}",
-        sf_shared::session::free_loopback_port().expect("port")
-    );
-    let config = dir.path().join("server.toml");
-    std::fs::write(
-        &config,
-        format!("[server]\nrobots = [\"{ROBOT}\"]\ntemplate_dir = \".\"\n"),
-    )
-    .expect("config");
-    let server_log = dir.path().join("server.log");
-    let _server = KillOnDrop(
-        Command::new(&server_bin)
-            .args(["run", "--config"])
-            .arg(&config)
-            .args(["--listen", &server_endpoint])
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&server_log).expect("log"))
-            .spawn()
-            .expect("start the server"),
+    let (server_endpoint, recorder_endpoint) = (loopback_endpoint(), loopback_endpoint());
+    let server = ServerFixture::start(
+        &server_bin,
+        dir.path(),
+        "server",
+        &format!("[server]\nrobots = [\"{ROBOT}\"]\ntemplate_dir = \".\"\n"),
+        &["--listen", &server_endpoint],
+        &[],
     );
     let recording = dir.path().join("run.mcap");
     let recorder_log = dir.path().join("recorder.log");
@@ -245,27 +224,14 @@ async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
         .declare_subscriber(format!("follow/{ROBOT}/target"))
         .await
         .expect("target subscriber");
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let replies = session
-            .liveliness()
-            .get(format!("follow/{ROBOT}/alive/perception-server"))
-            .await
-            .expect("liveliness get");
-        let mut alive = false;
-        while let Ok(reply) = replies.recv_async().await {
-            alive |= reply.result().is_ok();
-        }
-        if alive {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the server did not come up in 120 s: {}",
-            log(&server_log)
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    wait_for_tokens(
+        &session,
+        &format!("follow/{ROBOT}/alive/perception-server"),
+        1,
+        Duration::from_secs(120),
+        server.log_reader(),
+    )
+    .await;
 
     // One pair at a time: the next after the estimate of the last. A pair
     // sent before the server subscribed goes unanswered; send another.
@@ -312,7 +278,7 @@ async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
             Instant::now() < deadline,
             "{} estimates in 300 s; server log:\n{}",
             served.len(),
-            log(&server_log)
+            server.log()
         );
     }
     // Let the last estimate reach the recorder, then stop it as Ctrl-C would.

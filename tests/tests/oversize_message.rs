@@ -14,10 +14,9 @@
 //! Needs `bash deploy/setup.sh` (model, ONNX Runtime, opencv-doc) and the
 //! workspace binaries.
 
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{missing_model_inputs, workspace_binary, KillOnDrop, OPENCV_SAMPLES};
+use e2e_tests::{loopback_endpoint, server_binary, wait_for_tokens, ServerFixture, OPENCV_SAMPLES};
 use sf_shared::config::ZenohSettings;
 use sf_shared::session::MAX_MESSAGE_BYTES;
 use sf_shared::wire::{self, CameraSettings, StereoFrame, StereoImages, Telemetry};
@@ -48,17 +47,9 @@ fn frame(sequence: u64, left_jpeg: &[u8], right_jpeg: &[u8]) -> StereoFrame {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_oversize_message_is_dropped_and_the_server_keeps_serving() {
-    let missing = missing_model_inputs();
-    if !missing.is_empty() {
-        eprintln!("SKIP oversize_message: missing {missing:?} (run `bash deploy/setup.sh`)");
+    let Some(server_bin) = server_binary("oversize_message") else {
         return;
-    }
-    let server_bin = workspace_binary("perception-server");
-    assert!(
-        server_bin.is_file(),
-        "{} missing: cargo build --workspace --bins",
-        server_bin.display()
-    );
+    };
     let read = |name: &str| {
         std::fs::read(std::path::Path::new(OPENCV_SAMPLES).join(name))
             .unwrap_or_else(|e| panic!("{name}: {e} (opencv-doc, bash deploy/setup.sh)"))
@@ -66,26 +57,16 @@ async fn an_oversize_message_is_dropped_and_the_server_keeps_serving() {
     let (left, right) = (read("left01.jpg"), read("right01.jpg"));
 
     let dir = tempfile::tempdir().expect("temp dir");
-    let port = sf_shared::session::free_loopback_port().expect("free port");
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let config = dir.path().join("server.toml");
-    std::fs::write(
-        &config,
-        format!("[server]\nrobots = [\"{ROBOT}\"]\ntelemetry_period_s = 0.5\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"),
-    )
-    .expect("write config");
-    let log_path = dir.path().join("server.log");
-    let _server = KillOnDrop(
-        Command::new(&server_bin)
-            .args(["run", "--config"])
-            .arg(&config)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log_path).expect("log file"))
-            .spawn()
-            .expect("start perception-server"),
+    let endpoint = loopback_endpoint();
+    let server = ServerFixture::start(
+        &server_bin,
+        dir.path(),
+        "server",
+        &format!("[server]\nrobots = [\"{ROBOT}\"]\ntelemetry_period_s = 0.5\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"),
+        &[],
+        &[],
     );
-    let server_log = || std::fs::read_to_string(&log_path).unwrap_or_default();
+    let server_log = server.log_reader();
 
     let session = sf_shared::session::open(&ZenohSettings::connecting(&endpoint))
         .await
@@ -94,27 +75,14 @@ async fn an_oversize_message_is_dropped_and_the_server_keeps_serving() {
         .declare_subscriber(format!("follow/{ROBOT}/telemetry/perception-server"))
         .await
         .expect("telemetry subscriber");
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let replies = session
-            .liveliness()
-            .get(format!("follow/{ROBOT}/alive/perception-server"))
-            .await
-            .expect("liveliness get");
-        let mut alive = false;
-        while let Ok(reply) = replies.recv_async().await {
-            alive |= reply.result().is_ok();
-        }
-        if alive {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the server did not come up in 120 s:\n{}",
-            server_log()
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    wait_for_tokens(
+        &session,
+        &format!("follow/{ROBOT}/alive/perception-server"),
+        1,
+        Duration::from_secs(120),
+        &server_log,
+    )
+    .await;
 
     let stereo = format!("follow/{ROBOT}/stereo");
     // Blocking congestion control: the sender never drops these itself.

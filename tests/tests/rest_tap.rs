@@ -50,15 +50,11 @@ fn rest_router() -> Option<PathBuf> {
         .unwrap_or_else(|| {
             workspace_root().join("tools/rest-router/target/release/sf-rest-router")
         });
-    if path.is_file() {
-        Some(path)
-    } else {
-        eprintln!(
-            "SKIP: {} not built (SF_REST_ROUTER=1 bash deploy/setup.sh, or cargo build --release --manifest-path tools/rest-router/Cargo.toml)",
-            path.display()
-        );
-        None
-    }
+    e2e_tests::require_file(
+        "rest_tap",
+        path,
+        "SF_REST_ROUTER=1 bash deploy/setup.sh, or cargo build --release --manifest-path tools/rest-router/Cargo.toml",
+    )
 }
 
 /// Starts the router and waits for its `ready` line.

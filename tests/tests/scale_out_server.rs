@@ -23,11 +23,11 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{missing_model_inputs, workspace_binary, workspace_root, KillOnDrop, BACKGROUND};
+use e2e_tests::{loopback_endpoint, server_binary, workspace_root, ServerFixture, BACKGROUND};
 use opencv::prelude::*;
 use perception_server::fusion::composite::{
     encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
@@ -165,17 +165,9 @@ fn tracked_since(seen: &Seen, robot: &str, since: Instant) -> Vec<f64> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_killed_ones() {
-    let missing = missing_model_inputs();
-    if !missing.is_empty() {
-        eprintln!("SKIP scale_out_server: missing {missing:?} (run `bash deploy/setup.sh`)");
+    let Some(server_bin) = server_binary("scale_out_server") else {
         return;
-    }
-    let server_bin = workspace_binary("perception-server");
-    assert!(
-        server_bin.is_file(),
-        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`)",
-        server_bin.display()
-    );
+    };
     let all: BTreeSet<String> = SERVERS.iter().map(|s| s.to_string()).collect();
     let expected = assignment::assign(ROBOTS.iter().map(|(r, _)| *r), &all);
     assert_eq!(
@@ -210,8 +202,7 @@ async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_kille
             .expect("copy template");
     }
 
-    let port = sf_shared::session::free_loopback_port().expect("free port");
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = loopback_endpoint();
     let router = sf_shared::session::open(&ZenohSettings {
         mode: Some("router".into()),
         ..ZenohSettings::listening(&endpoint)
@@ -310,26 +301,18 @@ async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_kille
     let mut servers = BTreeMap::new();
     let mut log_paths = Vec::new();
     for id in SERVERS {
-        let config = dir.path().join(format!("{id}.toml"));
-        std::fs::write(
-            &config,
-            format!(
+        let server = ServerFixture::start(
+            &server_bin,
+            dir.path(),
+            id,
+            &format!(
                 "[server]\nid = \"{id}\"\nscale_out = true\nrobots = [\"p3at-1\", \"p3at-2\", \"p3at-3\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\npreview_hz = 0.0\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{endpoint}\"]\n"
             ),
-        )
-        .expect("write config");
-        let log_path = dir.path().join(format!("{id}.log"));
-        let log = std::fs::File::create(&log_path).expect("log file");
-        log_paths.push(log_path);
-        let child = Command::new(&server_bin)
-            .args(["run", "--config"])
-            .arg(&config)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .expect("start perception-server");
-        servers.insert(id, KillOnDrop(child));
+            &[],
+            &[],
+        );
+        log_paths.push(server.log_path.clone());
+        servers.insert(id, server);
     }
     let logs = move || {
         log_paths
@@ -415,9 +398,9 @@ async fn two_real_servers_share_three_robots_and_the_survivor_takes_over_a_kille
         .filter(|r| expected[r] == victim)
         .collect();
     let mut dead = servers.remove(victim).expect("victim");
-    dead.0.kill().expect("SIGKILL the victim");
+    dead.process.0.kill().expect("SIGKILL the victim");
     let killed_at = Instant::now();
-    let _ = dead.0.wait();
+    let _ = dead.process.0.wait();
     // Frames published from now on can only be answered by the survivor
     // (an estimate received just after the kill may still be the victim's).
     let after_kill: BTreeMap<String, u64> = lock(&seen).published.clone();

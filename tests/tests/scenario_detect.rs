@@ -19,13 +19,7 @@ const DISTANCES_M: [f64; 5] = [1.5, 2.0, 3.0, 4.5, 6.0];
 
 fn pipeline() -> Option<PosePipeline> {
     let model = workspace_root().join("models/openpose-mobilenet-thin.onnx");
-    if !model.is_file() {
-        eprintln!(
-            "SKIP scenario_detect: {} is missing; run `bash deploy/setup.sh`",
-            model.display()
-        );
-        return None;
-    }
+    e2e_tests::require_file("scenario_detect", &model, e2e_tests::SETUP)?;
     Some(PosePipeline::new(&PoseConfig::default()).unwrap_or_else(|err| panic!("{err}")))
 }
 

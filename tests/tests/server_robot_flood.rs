@@ -11,10 +11,9 @@
 //! Needs `bash deploy/setup.sh` (the server loads the model at start) and
 //! the workspace binaries (`cargo build --workspace --bins`).
 
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{missing_model_inputs, workspace_binary, KillOnDrop};
+use e2e_tests::{loopback_endpoint, server_binary, ServerFixture};
 use sf_shared::config::ZenohSettings;
 use sf_shared::wire::{self, CameraSettings, StereoFrame, StereoImages, Telemetry};
 
@@ -63,41 +62,22 @@ async fn served_robots(session: &zenoh::Session) -> Vec<String> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flood_of_robot_ids_is_bounded_by_max_robots_and_idle_ones_are_evicted() {
-    let missing = missing_model_inputs();
-    if !missing.is_empty() {
-        eprintln!("SKIP server_robot_flood: missing {missing:?} (run `bash deploy/setup.sh`)");
+    let Some(server_bin) = server_binary("server_robot_flood") else {
         return;
-    }
-    let server_bin = workspace_binary("perception-server");
-    assert!(
-        server_bin.is_file(),
-        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`)",
-        server_bin.display()
-    );
+    };
     let dir = tempfile::tempdir().expect("temp dir");
-    let port = sf_shared::session::free_loopback_port().expect("free port");
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let config_path = dir.path().join("server.toml");
-    std::fs::write(
-        &config_path,
-        format!(
+    let endpoint = loopback_endpoint();
+    let server = ServerFixture::start(
+        &server_bin,
+        dir.path(),
+        "server",
+        &format!(
             "[server]\nrobots = [\"r-pinned\"]\nmax_robots = {MAX_ROBOTS}\nrobot_idle_s = 1.0\ntelemetry_period_s = 0.25\npreview_hz = 0.0\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
         ),
-    )
-    .expect("write config");
-    let log_path = dir.path().join("server.log");
-    let log = std::fs::File::create(&log_path).expect("log file");
-    let _server = KillOnDrop(
-        Command::new(&server_bin)
-            .args(["run", "--config"])
-            .arg(&config_path)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .expect("start perception-server"),
+        &[],
+        &[],
     );
-    let server_log = || std::fs::read_to_string(&log_path).unwrap_or_default();
+    let server_log = server.log_reader();
     let session = sf_shared::session::open(&ZenohSettings::connecting(&endpoint))
         .await
         .expect("zenoh session");

@@ -11,12 +11,12 @@
 //! Needs `bash deploy/setup.sh` (the server loads the model at start) and
 //! the workspace binaries (`cargo build --workspace --bins`).
 
-use std::process::{Command, ExitStatus, Stdio};
+use std::process::ExitStatus;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use e2e_tests::{missing_model_inputs, workspace_binary, KillOnDrop};
+use e2e_tests::{live_tokens, loopback_endpoint, server_binary, ServerFixture};
 use sf_shared::config::ZenohSettings;
 use sf_shared::wire::{self, CameraSettings, StereoFrame, StereoImages};
 
@@ -46,57 +46,23 @@ fn frame(sequence: u64) -> StereoFrame {
     }
 }
 
-async fn live_tokens(session: &zenoh::Session, key: &str) -> usize {
-    let replies = session
-        .liveliness()
-        .get(key)
-        .timeout(Duration::from_secs(2))
-        .await
-        .expect("liveliness get");
-    let mut alive = 0;
-    while let Ok(reply) = replies.recv_async().await {
-        alive += usize::from(reply.result().is_ok());
-    }
-    alive
-}
-
 async fn worker_fault_ends_the_server(fault: &str) {
-    let missing = missing_model_inputs();
-    if !missing.is_empty() {
-        eprintln!("SKIP server_worker_fault: missing {missing:?} (run `bash deploy/setup.sh`)");
+    let Some(server_bin) = server_binary("server_worker_fault") else {
         return;
-    }
-    let server_bin = workspace_binary("perception-server");
-    assert!(
-        server_bin.is_file(),
-        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`)",
-        server_bin.display()
-    );
+    };
     let dir = tempfile::tempdir().expect("temp dir");
-    let port = sf_shared::session::free_loopback_port().expect("free port");
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let config_path = dir.path().join("server.toml");
-    std::fs::write(
-        &config_path,
-        format!(
+    let endpoint = loopback_endpoint();
+    let mut server = ServerFixture::start(
+        &server_bin,
+        dir.path(),
+        "server",
+        &format!(
             "[server]\nid = \"{SERVER_ID}\"\nrobots = [\"{ROBOT}\"]\ntelemetry_period_s = 0.5\nworker_stall_s = 2.0\npreview_hz = 0.0\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
         ),
-    )
-    .expect("write config");
-    let log_path = dir.path().join("server.log");
-    let log = std::fs::File::create(&log_path).expect("log file");
-    let mut server = KillOnDrop(
-        Command::new(&server_bin)
-            .args(["run", "--config"])
-            .arg(&config_path)
-            .env("RUST_LOG", "info")
-            .env("SF_PERCEPTION_TEST_FAULT", fault)
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .expect("start perception-server"),
+        &[],
+        &[("SF_PERCEPTION_TEST_FAULT", fault)],
     );
-    let server_log = || std::fs::read_to_string(&log_path).unwrap_or_default();
+    let server_log = server.log_reader();
     let session = sf_shared::session::open(&ZenohSettings::connecting(&endpoint))
         .await
         .expect("zenoh session");
@@ -137,7 +103,7 @@ async fn worker_fault_ends_the_server(fault: &str) {
     // The process ends on its own, with an error status.
     let deadline = Instant::now() + Duration::from_secs(60);
     let status: ExitStatus = loop {
-        if let Some(status) = server.0.try_wait().expect("try_wait") {
+        if let Some(status) = server.process.0.try_wait().expect("try_wait") {
             break status;
         }
         assert!(

@@ -16,12 +16,13 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use e2e_tests::{missing_model_inputs, workspace_binary, workspace_root, KillOnDrop, BACKGROUND};
+use e2e_tests::{
+    loopback_endpoint, server_binary, wait_for_tokens, workspace_root, ServerFixture, BACKGROUND,
+};
 use opencv::prelude::*;
 use perception_server::fusion::composite::{
     encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
@@ -135,43 +136,24 @@ async fn the_fast_path_server_answers_with_the_same_range_bounds() {
 }
 
 async fn serve_two_robots(fast_path: bool) {
-    let missing = missing_model_inputs();
-    if !missing.is_empty() {
-        eprintln!("SKIP server_zenoh: missing {missing:?} (run `bash deploy/setup.sh`)");
+    let Some(server_bin) = server_binary("server_zenoh") else {
         return;
-    }
-    let server_bin = workspace_binary("perception-server");
-    assert!(
-        server_bin.is_file(),
-        "{} missing: build the workspace binaries first (`cargo build --workspace --bins`; deploy/test.sh does)",
-        server_bin.display()
-    );
+    };
     let robots = Arc::new(robots());
 
     let dir = tempfile::tempdir().expect("temp dir");
-    let port = sf_shared::session::free_loopback_port().expect("free port");
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let config_path = dir.path().join("server.toml");
-    std::fs::write(
-        &config_path,
-        format!(
+    let endpoint = loopback_endpoint();
+    let server = ServerFixture::start(
+        &server_bin,
+        dir.path(),
+        "server",
+        &format!(
             "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\nfast_path = {fast_path}\npreview_hz = 2.0\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
         ),
-    )
-    .expect("write config");
-    let log_path = dir.path().join("server.log");
-    let log = std::fs::File::create(&log_path).expect("log file");
-    let _server = KillOnDrop(
-        Command::new(&server_bin)
-            .args(["run", "--config"])
-            .arg(&config_path)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .expect("start perception-server"),
+        &[],
+        &[],
     );
-    let server_log = || std::fs::read_to_string(&log_path).unwrap_or_default();
+    let server_log = server.log_reader();
 
     let session = sf_shared::session::open(&ZenohSettings::connecting(&endpoint))
         .await
@@ -190,27 +172,14 @@ async fn serve_two_robots(fast_path: bool) {
         .expect("preview subscriber");
 
     // The server declares its liveliness once the network has loaded.
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let replies = session
-            .liveliness()
-            .get("follow/*/alive/perception-server")
-            .await
-            .expect("liveliness get");
-        let mut alive = 0;
-        while let Ok(reply) = replies.recv_async().await {
-            alive += usize::from(reply.result().is_ok());
-        }
-        if alive >= 2 {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "no liveliness from the server for both robots in 120 s; its log:\n{}",
-            server_log()
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    wait_for_tokens(
+        &session,
+        "follow/*/alive/perception-server",
+        2,
+        Duration::from_secs(120),
+        &server_log,
+    )
+    .await;
 
     // The robots: 5 Hz each, until the test ends.
     let streaming = Arc::new(AtomicBool::new(true));
@@ -245,7 +214,7 @@ async fn serve_two_robots(fast_path: bool) {
         let deadline = Instant::now() + Duration::from_secs(120);
         loop {
             let replies = session
-                .get(format!("follow/{}/enroll", robot.id))
+                .get(RobotKeys::new(robot.id).expect("robot id").enroll())
                 .timeout(Duration::from_secs(60))
                 .await
                 .expect("enrol query");

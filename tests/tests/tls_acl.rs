@@ -57,8 +57,13 @@ impl Drop for TempDir {
 /// Makes the certificates `names` with a new CA in `dir`, or `None` (and a
 /// loud SKIP) without openssl.
 fn make_certs(dir: &Path, names: &[&str]) -> Option<()> {
-    if Command::new("openssl").arg("version").output().is_err() {
-        eprintln!("SKIP: openssl CLI not installed (apt-get install openssl)");
+    if Command::new("openssl").arg("version").output().is_err()
+        && !e2e_tests::require_inputs(
+            "tls_acl",
+            &["the openssl CLI".to_string()],
+            "apt-get install openssl",
+        )
+    {
         return None;
     }
     let script = workspace_root().join("deploy/tls/make-certs.sh");

@@ -41,15 +41,11 @@ const DEADLINE: Duration = Duration::from_secs(60);
 /// The zenoh-cli console script, or `None` (and a loud SKIP) when it is not installed.
 fn zenoh_cli() -> Option<PathBuf> {
     let path = workspace_root().join(".venv/bin/zenoh");
-    if path.is_file() {
-        Some(path)
-    } else {
-        eprintln!(
-            "SKIP: {} not installed (deploy/setup.sh installs zenoh-cli 0.7.0 from PyPI into .venv)",
-            path.display()
-        );
-        None
-    }
+    e2e_tests::require_file(
+        "zenoh_cli_tap",
+        path,
+        "bash deploy/setup.sh installs zenoh-cli 0.7.0 from PyPI into .venv",
+    )
 }
 
 /// Lines of a child's stream, readable with a timeout.

@@ -7,10 +7,15 @@ use std::path::{Path, PathBuf};
 /// Debian's opencv-doc sample data.
 pub const OPENCV_SAMPLES: &str = "/usr/share/doc/opencv-doc/examples/data";
 
-/// The workspace root.
-pub fn workspace_root() -> PathBuf {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    manifest.parent().unwrap_or(manifest).to_path_buf()
+pub use sf_shared::test_support::{missing_files, require_inputs, workspace_root, SETUP};
+
+/// The model file setup installs.
+pub const MODEL: &str = "models/openpose-mobilenet-thin.onnx";
+
+/// Whether [`MODEL`] is there; when not, `test` fails in CI (and under
+/// `deploy/test.sh`) or prints a loud SKIP (see `sf_shared::test_support`).
+pub fn model_present(test: &str) -> bool {
+    require_inputs(test, &missing_files([workspace_root().join(MODEL)]), SETUP)
 }
 
 /// A real test image from opencv-doc or the git-ignored `test-data/`;

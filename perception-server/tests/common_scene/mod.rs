@@ -20,37 +20,24 @@ use sf_shared::geometry::PinholeRig;
 /// Pioneer 3-AT).
 pub const CAMERA_HEIGHT_M: f64 = 1.0;
 
-fn workspace_root() -> PathBuf {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    manifest.parent().unwrap_or(manifest).to_path_buf()
-}
+use sf_shared::test_support::{missing_files, require_inputs, workspace_root, SETUP};
 
-/// The model, runtime and images these tests need, or why they are missing.
-pub fn missing_inputs() -> Option<String> {
+/// The model, runtime and images these tests need.
+fn needed() -> [PathBuf; 4] {
     let root = workspace_root();
-    let needed = [
+    [
         root.join("models/openpose-mobilenet-thin.onnx"),
         root.join("models/onnxruntime.path"),
         root.join("test-data/bus.jpg"),
         PathBuf::from("/usr/share/doc/opencv-doc/examples/data/building.jpg"),
-    ];
-    let missing: Vec<String> = needed
-        .iter()
-        .filter(|p| !p.is_file())
-        .map(|p| p.display().to_string())
-        .collect();
-    (!missing.is_empty()).then(|| missing.join(", "))
+    ]
 }
 
-/// Prints the loud skip line and returns true when inputs are missing.
+/// True when `test` must return: an input is missing and a developer opted
+/// out (a loud SKIP line); in CI and under `deploy/test.sh` a missing
+/// input panics naming it (`sf_shared::test_support::require_inputs`).
 pub fn skip(test: &str) -> bool {
-    match missing_inputs() {
-        Some(missing) => {
-            eprintln!("SKIP {test}: missing {missing} (run `bash deploy/setup.sh`)");
-            true
-        }
-        None => false,
-    }
+    !require_inputs(test, &missing_files(needed()), SETUP)
 }
 
 fn read(path: &Path) -> Mat {

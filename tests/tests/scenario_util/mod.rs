@@ -251,14 +251,13 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
     let model = root.join("models/openpose-mobilenet-thin.onnx");
     let sim = workspace_binary("sf-sim");
     let server = workspace_binary("perception-server");
-    for needed in [&model, &sim, &server] {
-        if !needed.is_file() {
-            eprintln!(
-                "SKIP scenario {name}: {} is missing (bash deploy/setup.sh; cargo build --workspace --bins)",
-                needed.display()
-            );
-            return None;
-        }
+    let missing = e2e_tests::missing_files([&model, &sim, &server]);
+    if !e2e_tests::require_inputs(
+        &format!("scenario {name}"),
+        &missing,
+        "bash deploy/setup.sh; cargo build --workspace --bins",
+    ) {
+        return None;
     }
     let scenario_path = root.join(format!("deploy/scenarios/{name}.toml"));
     let mut scenario = Scenario::load(&scenario_path).unwrap_or_else(|err| panic!("{err}"));

@@ -123,6 +123,7 @@ installed_ort="$("$PY" -c 'import importlib.metadata as m; print(m.version("onnx
 if [[ $installed_ort == "$ORT_VERSION" ]] && "$PY" -c 'import wheel, setuptools, numpy' 2>/dev/null; then
     ort_note="onnxruntime $ORT_VERSION already in .venv, skipping install"
 else
+    say "installing onnxruntime $ORT_VERSION and numpy into .venv (pip; log $LOGS/pip-venv.log)"
     logged "$LOGS/pip-venv.log" "$PY" -m pip install -r "$TOOLS/requirements-venv.txt"
     ort_note="installed onnxruntime $ORT_VERSION into .venv"
 fi
@@ -183,6 +184,7 @@ EOF
     mkdir -p "$wheels"
     logged "$LOGS/venv-convert.log" python3 -m venv "$conv_venv"
     # Wheels are kept in .cache, so converting again installs without network.
+    say "downloading and installing tensorflow-cpu and tf2onnx into it (pip; logs in $LOGS)"
     logged "$LOGS/pip-download-convert.log" "$conv_venv/bin/python" -m pip download \
         -d "$wheels" -r "$TOOLS/requirements-convert.txt"
     logged "$LOGS/pip-install-convert.log" "$conv_venv/bin/python" -m pip install \
@@ -250,7 +252,9 @@ elif [[ -f $INT8_MODEL && -f $INT8_MODEL.verified && "$(cat "$INT8_MODEL.verifie
     step_done "models/openpose-mobilenet-thin-int8.onnx present for this float model and script, skipping"
 else
     rm -f "$INT8_MODEL" "$INT8_MODEL.verified"
+    say "installing the quantization tools into .venv (pip; log $LOGS/pip-quantize.log)"
     logged "$LOGS/pip-quantize.log" "$PY" -m pip install -r "$TOOLS/requirements-quantize.txt"
+    say "quantizing the pose model to int8 (log $LOGS/quantize.log)"
     logged "$LOGS/quantize.log" "$PY" "$TOOLS/quantize_pose.py" "$MODEL" "$INT8_MODEL"
     verify_model "$INT8_MODEL" || fail "the int8 model does not have the expected signature (see $LOGS/verify-onnx.log)"
     int8_stamp >"$INT8_MODEL.verified"
@@ -281,6 +285,7 @@ if [[ ${SF_REST_ROUTER:-0} != 1 ]]; then
         step_done "SF_REST_ROUTER not set, not building tools/rest-router (the REST tap test will SKIP)"
     fi
 else
+    say "building tools/rest-router (cargo build --release; log $LOGS/rest-router-build.log)"
     logged "$LOGS/rest-router-build.log" cargo build --release --locked \
         --manifest-path "$ROOT/tools/rest-router/Cargo.toml"
     [[ -x $REST_ROUTER ]] || fail "cargo build did not produce $REST_ROUTER"

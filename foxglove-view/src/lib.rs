@@ -453,6 +453,33 @@ mod tests {
         );
     }
 
+    /// docs/operator.md lists every channel with its schema and encoding,
+    /// and nothing else.
+    #[test]
+    fn the_operator_doc_lists_exactly_these_channels() {
+        let doc = include_str!("../../docs/operator.md");
+        let listed: BTreeSet<(String, String, String)> = doc
+            .lines()
+            .filter(|l| l.starts_with("| `/"))
+            .map(|l| {
+                let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+                let topic = cells[1].trim_matches('`').to_string();
+                let encoding = if cells[2].starts_with("JSON ") {
+                    "json"
+                } else {
+                    "protobuf"
+                };
+                let schema = cells[2].split('`').nth(1).unwrap_or_default().to_string();
+                (topic, schema, encoding.to_string())
+            })
+            .collect();
+        let code: BTreeSet<(String, String, String)> = channels()
+            .into_iter()
+            .map(|c| (c.topic.to_string(), c.schema.name, c.message_encoding))
+            .collect();
+        assert_eq!(listed, code, "docs/operator.md's channel table vs channels()");
+    }
+
     #[test]
     fn json_schemas_name_their_fields() {
         let schema: Value =

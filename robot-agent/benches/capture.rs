@@ -219,8 +219,11 @@ fn paced(name: &str, cfg: &CaptureConfig, seconds: f64) -> Result<(), String> {
 
 fn main() {
     let args = parse_args();
-    if !Path::new(DATA).join("left01.jpg").is_file() {
-        println!("SKIP capture bench: {DATA} missing (run deploy/setup.sh)");
+    if !sf_shared::test_support::require_inputs(
+        "capture bench",
+        &sf_shared::test_support::missing_files([Path::new(DATA).join("left01.jpg")]),
+        sf_shared::test_support::SETUP,
+    ) {
         return;
     }
     println!(

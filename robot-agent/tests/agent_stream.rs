@@ -18,8 +18,11 @@ const DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pairs_are_streamed_only_to_subscribers() {
-    if !Path::new(DATA).join("left01.jpg").is_file() {
-        eprintln!("SKIP pairs_are_streamed_only_to_subscribers: {DATA} missing (deploy/setup.sh)");
+    if !sf_shared::test_support::require_inputs(
+        "pairs_are_streamed_only_to_subscribers",
+        &sf_shared::test_support::missing_files([Path::new(DATA).join("left01.jpg")]),
+        sf_shared::test_support::SETUP,
+    ) {
         return;
     }
     let rig = Rig::start_with_source(

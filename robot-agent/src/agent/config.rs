@@ -193,8 +193,11 @@ mod tests {
     fn the_example_config_loads() {
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/config/agent.toml");
-        if !path.is_file() {
-            eprintln!("SKIP the_example_config_loads: {} missing", path.display());
+        if !sf_shared::test_support::require_inputs(
+            "the_example_config_loads",
+            &sf_shared::test_support::missing_files([&path]),
+            "it is tracked in git: restore deploy/config/agent.toml",
+        ) {
             return;
         }
         let cfg: AgentConfig = sf_shared::config::load_toml(&path).expect("example loads");

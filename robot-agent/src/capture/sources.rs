@@ -446,8 +446,11 @@ mod tests {
     #[test]
     fn image_folders_pair_by_name_and_resize() {
         let dir = Path::new(OPENCV_DATA);
-        if !dir.join("left01.jpg").is_file() {
-            eprintln!("SKIP image_folders_pair_by_name_and_resize: {OPENCV_DATA} missing (run deploy/setup.sh)");
+        if !sf_shared::test_support::require_inputs(
+            "image_folders_pair_by_name_and_resize",
+            &sf_shared::test_support::missing_files([dir.join("left01.jpg")]),
+            sf_shared::test_support::SETUP,
+        ) {
             return;
         }
         let mut source = ImageFolderPair::open(&folder_cfg(dir)).expect("open");
@@ -491,11 +494,11 @@ mod tests {
     #[test]
     fn video_files_play_and_loop() {
         let video = Path::new(OPENCV_DATA).join("vtest.avi");
-        if !video.is_file() {
-            eprintln!(
-                "SKIP video_files_play_and_loop: {} missing",
-                video.display()
-            );
+        if !sf_shared::test_support::require_inputs(
+            "video_files_play_and_loop",
+            &sf_shared::test_support::missing_files([&video]),
+            sf_shared::test_support::SETUP,
+        ) {
             return;
         }
         let cfg = CaptureConfig {

@@ -477,7 +477,10 @@ mod tests {
             .into_iter()
             .map(|c| (c.topic.to_string(), c.schema.name, c.message_encoding))
             .collect();
-        assert_eq!(listed, code, "docs/operator.md's channel table vs channels()");
+        assert_eq!(
+            listed, code,
+            "docs/operator.md's channel table vs channels()"
+        );
     }
 
     #[test]

@@ -491,14 +491,13 @@ async fn foxglove_client_and_browser_console_against_the_live_demo() {
     let root = workspace_root();
     let model = root.join("models/openpose-mobilenet-thin.onnx");
     let binaries = ["perception-server", "sf-sim", "operator-console"].map(workspace_binary);
-    for needed in std::iter::once(&model).chain(binaries.iter()) {
-        if !needed.is_file() {
-            eprintln!(
-                "SKIP operator_live: {} is missing (bash deploy/setup.sh; cargo build --workspace --bins)",
-                needed.display()
-            );
-            return;
-        }
+    let missing = e2e_tests::missing_files(std::iter::once(&model).chain(binaries.iter()));
+    if !e2e_tests::require_inputs(
+        "operator_live",
+        &missing,
+        "bash deploy/setup.sh; cargo build --workspace --bins",
+    ) {
+        return;
     }
     let [server_bin, sim_bin, console_bin] = binaries;
     let chromium = Path::new(CHROMIUM).is_file();
@@ -783,7 +782,11 @@ async fn foxglove_client_and_browser_console_against_the_live_demo() {
         .await;
         page.screenshot(&dir.join("console-estopped.png")).await;
     } else {
-        eprintln!("SKIP operator_live browser part: {CHROMIUM} is missing (bash deploy/setup.sh installs it)");
+        e2e_tests::require_inputs(
+            "operator_live browser part",
+            &[CHROMIUM.to_string()],
+            "bash deploy/setup.sh installs it",
+        );
         // Commands still reach /cmd through the console's HTTP API.
         let _ = Command::new("curl")
             .args(["-s", "-X", "POST", "-H", "content-type: application/json"])

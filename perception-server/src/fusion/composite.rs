@@ -28,7 +28,7 @@ pub struct PersonCrop {
 
 /// Crops from the photos `deploy/setup.sh` installs, as
 /// `(file, [x, y, w, h], height_m, bottom_m)`; the rectangles are the robot
-/// agent's scene crops (robot-agent/src/scene/appearance.rs), chosen by eye
+/// simulator's scene crops (sim/src/scene/appearance.rs), chosen by eye
 /// and checked with `perception-server detect`.
 pub const BUS_BEIGE_COAT: (&str, [i32; 4], f64, f64) = ("bus.jpg", [40, 390, 186, 518], 1.80, 0.0);
 /// The man in the black coat over a red shirt in `bus.jpg`, head to shoes.

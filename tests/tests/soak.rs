@@ -2,21 +2,41 @@
 //! 15 Hz through the real `perception-server run` and the real agents
 //! (`sf-sim run`, real time: simulated Pioneers over ptys behind
 //! the real ARCOS driver, simulated cameras), with corrupt frames, serial
-//! noise and one server restart (SIGKILL, then started again), while the RSS
-//! of every process is sampled once a second.
+//! noise and one server restart (SIGKILL, then started again 2 s later),
+//! while the RSS of every process is sampled once a second. An observer
+//! session beside the agents (they connect to it and to the server, as to a
+//! second peer on the robot's side) records every estimate and telemetry
+//! message.
 //!
-//! Checked:
-//! - every estimate the server published reached the robot's side (an
-//!   observer session beside the agents counts them; the server's
-//!   `frames_processed - estimates_unpublished`, summed over both server
-//!   processes, is what was published), except those in flight at the kill;
+//! Checked, robot by robot:
+//! - **no estimate lost outside the restart window.** The server puts one
+//!   estimate for every frame it processed (`frames_processed`; a failed put
+//!   is counted in `estimates_unpublished`), and its telemetry, published by
+//!   the same worker after those puts, says how many. For each server
+//!   process, every estimate counted in its last telemetry message arrived
+//!   at the observer (server-1: by the arrival of that message, before the
+//!   kill; server-2: by the end), in order, none repeated; the agent's
+//!   controller got all the observer got but at most
+//!   `AGENT_TAIL_ESTIMATES`, those answering the last frames in flight when
+//!   the agent stops listening. The *restart window* runs from the SIGKILL to
+//!   the new server's first estimate: frames sent in it are processed by
+//!   nobody, and server-1's estimates after its last telemetry message (one
+//!   telemetry period, 1 s, plus a frame's processing) are counted by
+//!   nothing; all other loss fails the test;
 //! - estimates never stop for longer than `MAX_GAP_S` outside the restart
 //!   window, and come back within `RESTART_WINDOW_S` of the kill;
 //! - each process's RSS grows by at most `RSS_GROWTH_BOUND` (relative) or
 //!   `RSS_GROWTH_FLOOR_KB`, whichever is larger, from the end of the warm-up
 //!   to the end of the run (median of the first and last fifth);
-//! - the agents count the corrupt frames and the noisy serial bytes, never
-//!   lose their serial link, and exit cleanly.
+//! - the agents damaged the frames and switched the serial noise on, never
+//!   lost their serial link, and exited cleanly.
+//!
+//! An earlier version compared a per-robot published count of 88 with 57
+//! received: its observer merged each telemetry message into the previous
+//! counters, so after the restart the new server's messages, which carry no
+//! `frames_processed` until its first frame, kept the old server's value and
+//! were taken for another restart, adding the old server's count again. The
+//! whole message is kept now.
 //!
 //! `SF_SOAK_S` sets the run's length (default 150 s, the CI run, about 3
 //! minutes with setup); the documented long run is `SF_SOAK_S=1800`
@@ -43,6 +63,11 @@ const MAX_GAP_S: f64 = 30.0;
 /// From the kill to the first estimate of the new server, per robot, s
 /// (2 s before the restart, the model's load, three frames to confirm).
 const RESTART_WINDOW_S: f64 = 75.0;
+/// Estimates that may reach the observer but not the agent: those answering
+/// the frames in flight when the agent stops listening at the end (the
+/// server keeps only the newest frame per robot, so one, and one more being
+/// processed).
+const AGENT_TAIL_ESTIMATES: u64 = 2;
 /// RSS growth allowed after the warm-up: this fraction ...
 const RSS_GROWTH_BOUND: f64 = 0.25;
 /// ... or this many KiB, whichever is larger.
@@ -124,41 +149,83 @@ struct Sample {
 type Watched = Arc<Mutex<BTreeMap<String, u32>>>;
 type Samples = Arc<Mutex<BTreeMap<String, Vec<Sample>>>>;
 
+/// One estimate the observer received.
+#[derive(Debug, Clone, Copy)]
+struct Got {
+    /// Wall seconds since the start.
+    t_s: f64,
+    /// Run id of the agent's frames it answers.
+    run_id: u64,
+    /// Sequence number of the frame it answers.
+    frame_sequence: u64,
+}
+
 /// What the observer saw.
 #[derive(Debug, Default)]
 struct Seen {
-    /// Per robot: wall seconds (since the start) of each estimate.
-    estimates: BTreeMap<String, Vec<f64>>,
-    /// Per robot and node: the newest counters (`perception-server` counters
-    /// restart from 0 with the new process; see `server_published`).
+    /// Per robot: every estimate, in arrival order.
+    estimates: BTreeMap<String, Vec<Got>>,
+    /// Per robot: each server telemetry message's arrival time and the
+    /// estimates its server process had published by then
+    /// (`frames_processed - estimates_unpublished`: every processed frame's
+    /// estimate is put once, and a failed put is counted).
+    server_published: BTreeMap<String, Vec<(f64, u64)>>,
+    /// Per robot: server telemetry messages without `frames_processed` (a
+    /// server process before its first frame for the robot).
+    server_unstarted: BTreeMap<String, Vec<f64>>,
+    /// Per robot: the published count as the earlier version of this test
+    /// computed it (see the module's doc), for the report.
+    merged_count: BTreeMap<String, MergedCount>,
+    /// Per robot and node: the newest telemetry counters, whole (a message
+    /// carries all of its process's counters; a new server process starts
+    /// again from none).
     counters: BTreeMap<(String, String), BTreeMap<String, u64>>,
-    /// Per robot: server estimates published by finished server processes.
-    published_before: BTreeMap<String, u64>,
+}
+
+/// The earlier version's count: each message merged into the previous
+/// counters, a smaller `frames_processed` taken for a restart.
+#[derive(Debug, Default, Clone, Copy)]
+struct MergedCount {
+    merged_processed: u64,
+    before: u64,
+}
+
+impl MergedCount {
+    fn on(&mut self, processed: Option<u64>) {
+        if processed.unwrap_or(0) < self.merged_processed {
+            self.before += self.merged_processed;
+        }
+        if let Some(p) = processed {
+            self.merged_processed = p;
+        }
+    }
+
+    fn total(&self) -> u64 {
+        self.before + self.merged_processed
+    }
 }
 
 impl Seen {
-    fn published_now(counters: &BTreeMap<String, u64>) -> u64 {
-        let get = |k: &str| counters.get(k).copied().unwrap_or(0);
-        get("frames_processed").saturating_sub(get("estimates_unpublished"))
-    }
-
-    fn on_telemetry(&mut self, t: Telemetry) {
-        let key = (t.robot_id.clone(), t.node.clone());
+    fn on_telemetry(&mut self, t: Telemetry, t_s: f64) {
         if t.node == "perception-server" {
-            if let Some(old) = self.counters.get(&key) {
-                // A new server process: its counters start again.
-                if t.counters.get("frames_processed").copied().unwrap_or(0)
-                    < old.get("frames_processed").copied().unwrap_or(0)
-                {
-                    *self.published_before.entry(t.robot_id.clone()).or_default() +=
-                        Self::published_now(old);
-                }
+            let get = |k: &str| t.counters.get(k).copied().unwrap_or(0);
+            self.merged_count
+                .entry(t.robot_id.clone())
+                .or_default()
+                .on(t.counters.get("frames_processed").copied());
+            if !t.counters.contains_key("frames_processed") {
+                self.server_unstarted
+                    .entry(t.robot_id.clone())
+                    .or_default()
+                    .push(t_s);
             }
+            let published = get("frames_processed").saturating_sub(get("estimates_unpublished"));
+            self.server_published
+                .entry(t.robot_id.clone())
+                .or_default()
+                .push((t_s, published));
         }
-        let entry = self.counters.entry(key).or_default();
-        for (name, value) in t.counters {
-            entry.insert(name, value);
-        }
+        self.counters.insert((t.robot_id, t.node), t.counters);
     }
 
     fn counter(&self, robot: &str, node: &str, name: &str) -> u64 {
@@ -168,15 +235,15 @@ impl Seen {
             .copied()
             .unwrap_or(0)
     }
+}
 
-    fn server_published(&self, robot: &str) -> u64 {
-        let now = self
-            .counters
-            .get(&(robot.to_string(), "perception-server".to_string()))
-            .map(Self::published_now)
-            .unwrap_or(0);
-        self.published_before.get(robot).copied().unwrap_or(0) + now
-    }
+/// The agent's own count at exit (`scene run`'s last line: "estimates used
+/// N, refused M"): every estimate of its robot that reached its controller.
+fn agent_estimates(log: &str) -> Option<u64> {
+    let tail = log.rsplit("estimates used ").next()?;
+    let (used, rest) = tail.split_once(", refused ")?;
+    let refused: String = rest.chars().take_while(char::is_ascii_digit).collect();
+    Some(used.trim().parse::<u64>().ok()? + refused.parse::<u64>().ok()?)
 }
 
 fn median(values: &mut [u64]) -> u64 {
@@ -337,10 +404,11 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
             .callback(move |sample| {
                 if let Ok(e) = wire::decode::<TargetEstimate>(&sample.payload().to_bytes()) {
                     let mut seen = seen_targets.lock().unwrap_or_else(|p| p.into_inner());
-                    seen.estimates
-                        .entry(e.robot_id)
-                        .or_default()
-                        .push(elapsed_s());
+                    seen.estimates.entry(e.robot_id).or_default().push(Got {
+                        t_s: elapsed_s(),
+                        run_id: e.run_id,
+                        frame_sequence: e.frame_sequence,
+                    });
                 }
             })
             .await
@@ -353,7 +421,7 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
                     seen_telemetry
                         .lock()
                         .unwrap_or_else(|p| p.into_inner())
-                        .on_telemetry(t);
+                        .on_telemetry(t, elapsed_s());
                 }
             })
             .await
@@ -439,20 +507,52 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
     let seen = seen.lock().unwrap_or_else(|p| p.into_inner());
     let samples = samples.lock().unwrap_or_else(|p| p.into_inner()).clone();
 
-    // Estimates: counted against what the server published, and their gaps.
+    // Estimates, robot by robot: each server process's published count
+    // against what the observer and the agent received, and their gaps.
     let mut report = Vec::new();
-    // The server's counters cover all its robots (each robot's telemetry
-    // key carries the same totals): (published, received by the observer).
-    let mut totals = (0u64, 0u64);
+    // Estimates of the first server arrive before it is started again.
+    let split_s = killed_s + 1.0;
     for robot in ROBOTS {
-        let times = seen.estimates.get(robot).cloned().unwrap_or_default();
+        let got = seen.estimates.get(robot).cloned().unwrap_or_default();
         assert!(
-            !times.is_empty(),
+            !got.is_empty(),
             "no estimate for {robot}; see {}",
             dir.display()
         );
-        let published = seen.server_published(robot);
-        let received = times.len() as u64;
+        let times: Vec<f64> = got.iter().map(|g| g.t_s).collect();
+        let snapshots = seen
+            .server_published
+            .get(robot)
+            .cloned()
+            .unwrap_or_default();
+        // Per server process: its last telemetry's count and when it came.
+        let last_of = |before: bool| {
+            snapshots
+                .iter()
+                .rev()
+                .find(|(t, _)| (*t < split_s) == before)
+                .copied()
+        };
+        let (server1_t_s, server1_published) = last_of(true).unwrap_or((0.0, 0));
+        let (_, server2_published) = last_of(false).unwrap_or((0.0, 0));
+        let unstarted_after_kill = seen
+            .server_unstarted
+            .get(robot)
+            .map_or(0, |v| v.iter().filter(|t| **t >= split_s).count());
+        let received1 = times.iter().filter(|t| **t < split_s).count() as u64;
+        let received2 = times.len() as u64 - received1;
+        // Before server-1's last telemetry: what it had counted by then.
+        let received1_by_telemetry = times.iter().filter(|t| **t <= server1_t_s).count() as u64;
+        // Each server process answers each frame once, in order.
+        let mut out_of_order = 0u64;
+        for pair in got.windows(2) {
+            if pair[0].run_id == pair[1].run_id
+                && pair[1].frame_sequence <= pair[0].frame_sequence
+                && !(pair[0].t_s < split_s && pair[1].t_s >= split_s)
+            {
+                out_of_order += 1;
+            }
+        }
         let first_s = times[0];
         let first_after_restart = times.iter().copied().find(|t| *t > killed_s);
         let restart_gap_s = first_after_restart.map(|t| t - killed_s);
@@ -466,11 +566,23 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
         }
         let tail_gap_s = agents_done_s - times.last().copied().unwrap_or(0.0);
         let frames = seen.counter(robot, "robot-agent", "capture_published");
-        let agent_estimates = seen.counter(robot, "robot-agent", "estimates_accepted")
-            + seen.counter(robot, "robot-agent", "estimates_rejected");
+        let log =
+            std::fs::read_to_string(dir.join(format!("agent-{robot}.log"))).unwrap_or_default();
+        let agent_got = agent_estimates(&log);
+        let received = received1 + received2;
+        let line_with = |needle: &str| {
+            log.lines()
+                .rfind(|l| l.contains(needle))
+                .unwrap_or("(no line)")
+                .trim_start_matches("sf-sim run: ")
+                .to_string()
+        };
         report.push(format!(
-            "{robot}: {frames} frames published ({:.1} Hz), {published} estimates published by the server, {received} received by the observer, {agent_estimates} by the agent; first at {:.1} s, max gap {max_gap_s:.1} s outside the restart, {:.1} s from the kill to the next estimate; safety stops {}, link losses {}, server losses {}, corrupt payloads at the server {}",
+            "{robot}: {frames} frames published ({:.1} Hz); server-1 published {server1_published} estimates by its last telemetry ({:.1} s before the kill), the observer got {received1_by_telemetry} of them by then and {received1} before the restart; server-2 published {server2_published} ({unstarted_after_kill} of its telemetry messages before its first frame), the observer got {received2}; the agent's controller got {} of the observer's {received} (the earlier version's merged count: {}, see the doc); first estimate at {:.1} s, max gap {max_gap_s:.1} s outside the restart, {:.1} s from the kill to the next estimate; safety stops {}, link losses {}, server losses {}, corrupt payloads at the server {}\n  {}\n  {}",
             frames as f64 / (agents_done_s - agents_started_s),
+            killed_s - server1_t_s,
+            agent_got.map_or("?".to_string(), |n| n.to_string()),
+            seen.merged_count.get(robot).map_or(0, MergedCount::total),
             first_s,
             restart_gap_s.unwrap_or(f64::NAN),
             seen.counter(robot, "robot-agent", "safety_stops"),
@@ -478,13 +590,50 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
             seen.counter(robot, "robot-agent", "server_losses"),
             seen.counter(robot, "perception-server", "payloads_corrupt")
                 + seen.counter(robot, "perception-server", "frames_bad_jpeg"),
+            line_with(" frames damaged"),
+            line_with("simulated Pioneer: "),
         ));
-        totals.0 = totals.0.max(published);
-        totals.1 += received;
+        let context = || format!("{}\nlogs in {}", report.join("\n"), dir.display());
+        // No estimate lost outside the restart window: everything each
+        // server process had counted as published reached the observer.
+        assert!(
+            received1_by_telemetry >= server1_published,
+            "{robot}: server-1 had published {server1_published} estimates, {received1_by_telemetry} arrived\n{}",
+            context()
+        );
+        assert!(
+            received2 >= server2_published,
+            "{robot}: server-2 published {server2_published} estimates, {received2} arrived\n{}",
+            context()
+        );
+        assert!(
+            server1_published > 0 && server2_published > 0,
+            "{robot}: a server process published nothing\n{}",
+            context()
+        );
+        assert_eq!(
+            out_of_order,
+            0,
+            "{robot}: estimates repeated or out of order\n{}",
+            context()
+        );
+        // ... and reached the agent, except those answering the frames in
+        // flight when it stopped listening at the end.
+        let agent_got = agent_got.unwrap_or_else(|| {
+            panic!(
+                "{robot}: no 'estimates used N, refused M' line\n{}",
+                context()
+            )
+        });
+        assert!(
+            agent_got <= received && agent_got + AGENT_TAIL_ESTIMATES >= received,
+            "{robot}: the agent got {agent_got} estimates, the observer {received} (at most {AGENT_TAIL_ESTIMATES} may come after the agent stopped)\n{}",
+            context()
+        );
         assert!(
             max_gap_s <= MAX_GAP_S,
             "{robot}: estimates stopped for {max_gap_s:.1} s outside the restart window (bound {MAX_GAP_S} s)\n{}",
-            report.join("\n")
+            context()
         );
         assert!(
             tail_gap_s <= MAX_GAP_S,
@@ -499,33 +648,19 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
             0,
             "{robot}: the serial noise cost the agent its link"
         );
-        let log =
-            std::fs::read_to_string(dir.join(format!("agent-{robot}.log"))).unwrap_or_default();
         assert!(
             log.contains("4 frames damaged") && log.contains("serial noise on"),
             "{robot}: the faults were not injected:\n{log}"
         );
     }
-
     eprintln!("{}", report.join("\n"));
-    // At most the estimates in flight when the server died are lost.
-    assert!(
-        totals.1 + 3 >= totals.0,
-        "the server published {} estimates, the robots' side got {}",
-        totals.0,
-        totals.1
-    );
-    report.push(format!(
-        "estimates: {} published by the two server processes, {} received",
-        totals.0, totals.1
-    ));
 
     // RSS: after the warm-up (the first estimates; for the second server, its
     // own first 20 s), growth to the end is bounded.
     let warm_s = seen
         .estimates
         .values()
-        .filter_map(|t| t.first().copied())
+        .filter_map(|t| t.first().map(|g| g.t_s))
         .fold(0.0, f64::max)
         + 20.0;
     for (name, series) in &samples {
@@ -545,6 +680,12 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
             .map(|s| s.rss_kb)
             .collect();
         let max_kb = series.iter().map(|s| s.rss_kb).max().unwrap_or(0);
+        // (0 when read between the fork and the exec.)
+        let first_kb = series
+            .iter()
+            .map(|s| s.rss_kb)
+            .find(|kb| *kb > 0)
+            .unwrap_or(0);
         if steady.len() < 10 {
             report.push(format!(
                 "{name}: {} samples, max {} MiB (too few after the warm-up to bound growth)",
@@ -559,7 +700,8 @@ fn soak_two_robots_at_15_hz_with_faults_and_a_server_restart() {
         let growth_kb = late.saturating_sub(early);
         let allowed_kb = ((early as f64 * RSS_GROWTH_BOUND) as u64).max(RSS_GROWTH_FLOOR_KB);
         report.push(format!(
-            "{name}: RSS {:.1} MiB after the warm-up -> {:.1} MiB at the end ({:+.1} MiB, {:+.1} %), max {:.1} MiB over {} samples",
+            "{name}: RSS {:.1} MiB at the first sample, {:.1} MiB after the warm-up -> {:.1} MiB at the end ({:+.1} MiB, {:+.1} %), max {:.1} MiB over {} samples",
+            first_kb as f64 / 1024.0,
             early as f64 / 1024.0,
             late as f64 / 1024.0,
             (late as f64 - early as f64) / 1024.0,

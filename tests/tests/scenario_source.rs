@@ -57,6 +57,8 @@ fn lock_step_advances_one_period_per_answered_frame() {
         assert!(!record.people[0].walking);
     }
     assert_eq!(log.sequence_of(stamps[1]), Some(1));
+    assert_eq!(log.len(), 3);
+    assert_eq!(log.latest_t_s(), Some(records[2].1.t_s));
     assert_eq!(log.lockstep_timeouts(), 0);
     assert!(camera.describe().contains("lock-step"));
     // The same truth went to the file, one JSON line per frame.

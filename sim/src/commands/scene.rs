@@ -788,7 +788,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         tokio::spawn(async move {
             let mut on = false;
             loop {
-                let t_s = truth_log.records().last().map_or(0.0, |(_, r)| r.t_s);
+                let t_s = truth_log.latest_t_s().unwrap_or(0.0);
                 let want = (noise.start_s..noise.end_s).contains(&t_s);
                 if want != on {
                     on = want;
@@ -845,7 +845,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     let counter = |name: &str| summary.counters.get(name).copied().unwrap_or(0);
     eprintln!(
         "sf-sim run: {} frames in {:.1} s wall, {:.1} s virtual ({} lock-step timeouts, {} frames damaged, link losses {}, server losses {})",
-        truth_log.records().len(),
+        truth_log.len(),
         started.elapsed().as_secs_f64(),
         clock.elapsed().as_secs_f64(),
         truth_log.lockstep_timeouts(),

@@ -273,12 +273,34 @@ impl TruthLog {
             .clone()
     }
 
+    /// How many frames were rendered so far.
+    pub fn len(&self) -> usize {
+        self.records.lock().unwrap_or_else(|p| p.into_inner()).len()
+    }
+
+    /// Whether no frame was rendered yet.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Scenario time of the newest frame, seconds (without copying the
+    /// log, which grows by a record a frame over a long run).
+    pub fn latest_t_s(&self) -> Option<f64> {
+        self.records
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .last()
+            .map(|(_, r)| r.t_s)
+    }
+
     /// The frame captured at `capture_ns`, if it was rendered here.
     pub fn sequence_of(&self, capture_ns: u64) -> Option<u64> {
+        // Asked about recent frames: search from the newest.
         self.records
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .iter()
+            .rev()
             .find(|(ns, _)| *ns == capture_ns)
             .map(|(_, r)| r.sequence)
     }

@@ -390,6 +390,7 @@ mod tests {
     fn frame() -> PeopleFrame {
         PeopleFrame {
             robot_id: "r1".into(),
+            run_id: 7,
             frame_sequence: 3,
             capture_ns: 1_500_000_000,
             image_width_px: 640,

@@ -5,7 +5,7 @@
 //! GET  /api/state        ConsoleState::snapshot as JSON (the page polls it)
 //! GET  /api/image.jpg    the left JPEG of the newest people frame
 //! POST /api/command      {"action": "start_following" | "stop_following" | "e_stop" | "clear_e_stop"}
-//! POST /api/enrol        {"frame_sequence": S, "person_index": I}: enrol whom the page showed
+//! POST /api/enrol        {"run_id": "R", "frame_sequence": S, "person_index": I}: enrol whom the page showed, from that frame
 //! ```
 
 use std::time::Instant;
@@ -114,6 +114,9 @@ async fn command(State(shared): State<Shared>, body: axum::body::Bytes) -> Respo
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct EnrolRequest {
+    /// The frame's run id, as text (the snapshot's `people.run_id`: a
+    /// 64-bit id is past what a JavaScript number holds exactly).
+    run_id: String,
     frame_sequence: u64,
     person_index: u32,
 }
@@ -123,17 +126,25 @@ async fn enrol(State(shared): State<Shared>, body: axum::body::Bytes) -> Respons
         Ok(r) => r,
         Err(err) => return error(StatusCode::BAD_REQUEST, format!("bad enrolment: {err}")),
     };
+    let Ok(run_id) = request.run_id.parse::<u64>() else {
+        return error(
+            StatusCode::BAD_REQUEST,
+            format!("bad enrolment: run_id {:?} is not a u64", request.run_id),
+        );
+    };
     let action = shared
         .lock()
-        .enrol_click(request.frame_sequence, request.person_index);
+        .enrol_click(run_id, request.frame_sequence, request.person_index);
     match action {
         Ok(action) => match shared.send(action).await {
-            Ok(()) => {
-                Json(json!({ "sent": "enroll_target", "person_index": request.person_index }))
-                    .into_response()
-            }
+            Ok(()) => Json(json!({
+                "sent": "enroll_target_in_frame",
+                "frame_sequence": request.frame_sequence,
+                "person_index": request.person_index,
+            }))
+            .into_response(),
             Err(err) => error(StatusCode::SERVICE_UNAVAILABLE, err.to_string()),
         },
-        Err(err) => error(StatusCode::CONFLICT, err.to_string()),
+        Err(err) => error(StatusCode::UNPROCESSABLE_ENTITY, err.to_string()),
     }
 }

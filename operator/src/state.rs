@@ -23,14 +23,6 @@ pub use sf_foxglove_view::{AGENT_NODE, SERVER_NODE};
 /// Why a click on a person is not turned into an enrolment.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ClickError {
-    /// The console showed an older frame than the server's newest people.
-    #[error("frame {clicked} is no longer the newest (now {newest}): click again")]
-    FrameMovedOn {
-        /// Frame the click was on.
-        clicked: u64,
-        /// Newest people frame.
-        newest: u64,
-    },
     /// No people received yet.
     #[error("no people received yet")]
     NoPeople,
@@ -177,32 +169,42 @@ impl ConsoleState {
             .map(|(s, j)| (*s, j.as_slice()))
     }
 
-    /// The enrolment a click on person `index` of frame `frame_sequence`
-    /// asks for, if that frame is still the newest people frame (the
-    /// server enrols from its newest one).
+    /// The enrolment a click on person `index` of frame
+    /// `run_id`/`frame_sequence` asks for: that frame named, so the server
+    /// enrols from it even when newer frames came since (it keeps its last
+    /// few; an older one it refuses, counted as `enrol_frame_not_held` in
+    /// its telemetry, which the snapshot shows). An index is checked here
+    /// when the frame is the newest the console holds.
     pub fn enrol_click(
         &self,
+        run_id: u64,
         frame_sequence: u64,
         index: u32,
     ) -> Result<CommandAction, ClickError> {
         let Some((people, _)) = &self.people else {
             return Err(ClickError::NoPeople);
         };
-        if people.frame_sequence != frame_sequence {
-            return Err(ClickError::FrameMovedOn {
-                clicked: frame_sequence,
-                newest: people.frame_sequence,
-            });
-        }
-        if !people.people.iter().any(|p| p.index == index) {
+        if people.run_id == run_id
+            && people.frame_sequence == frame_sequence
+            && !people.people.iter().any(|p| p.index == index)
+        {
             return Err(ClickError::NoSuchPerson {
                 frame: frame_sequence,
                 index,
             });
         }
-        Ok(CommandAction::EnrollTarget {
+        Ok(CommandAction::EnrollTargetInFrame {
             person_index: Some(index),
+            run_id,
+            frame_sequence,
         })
+    }
+
+    /// A counter of the server's last telemetry for this robot.
+    fn server_counter(&self, name: &str) -> Option<u64> {
+        self.telemetry
+            .get(SERVER_NODE)
+            .and_then(|t| t.counters.get(name).copied())
     }
 
     /// What the console page shows, as JSON.
@@ -239,6 +241,9 @@ impl ConsoleState {
         let people = self.people.as_ref().map(|(p, at)| {
             json!({
                 "age_s": age_s(at),
+                // As text: a 64-bit run id is past what a JavaScript number
+                // holds exactly (`frame.run_id` is rounded there).
+                "run_id": p.run_id.to_string(),
                 "frame": p,
                 // Outlines belong on the image only when it is their frame.
                 "matches_image": image_sequence == Some(p.frame_sequence),
@@ -262,6 +267,10 @@ impl ConsoleState {
             "chart": chart,
             "commands_sent": self.commands_sent,
             "last_command": self.last_command,
+            // The server's enrolments, and its refusals of a named frame it
+            // no longer holds (the page says so when this grows).
+            "enrolments": self.server_counter("enrolments"),
+            "enrol_frame_not_held": self.server_counter("enrol_frame_not_held"),
         })
     }
 }
@@ -276,6 +285,7 @@ pub fn action_name(action: &CommandAction) -> &'static str {
         CommandAction::StartFollowing => "start_following",
         CommandAction::StopFollowing => "stop_following",
         CommandAction::EnrollTarget { .. } => "enroll_target",
+        CommandAction::EnrollTargetInFrame { .. } => "enroll_target_in_frame",
         CommandAction::EStop => "e_stop",
         CommandAction::ClearEStop => "clear_e_stop",
     }
@@ -289,6 +299,7 @@ mod tests {
     fn people(sequence: u64, count: u32) -> PeopleFrame {
         PeopleFrame {
             robot_id: "r1".into(),
+            run_id: 7,
             frame_sequence: sequence,
             capture_ns: 0,
             image_width_px: 640,
@@ -308,34 +319,45 @@ mod tests {
     }
 
     #[test]
-    fn a_click_enrols_only_on_the_newest_people_frame() {
+    fn a_click_names_the_frame_it_was_on() {
         let now = Instant::now();
         let mut state = ConsoleState::new("r1", now);
-        assert_eq!(state.enrol_click(1, 0), Err(ClickError::NoPeople));
+        assert_eq!(state.enrol_click(7, 1, 0), Err(ClickError::NoPeople));
         state.on_people(people(5, 2), now);
-        assert_eq!(
-            state.enrol_click(5, 1),
-            Ok(CommandAction::EnrollTarget {
-                person_index: Some(1)
+        let in_frame = |frame_sequence, person_index| {
+            Ok(CommandAction::EnrollTargetInFrame {
+                person_index: Some(person_index),
+                run_id: 7,
+                frame_sequence,
             })
-        );
+        };
+        assert_eq!(state.enrol_click(7, 5, 1), in_frame(5, 1));
         assert!(matches!(
-            state.enrol_click(5, 2),
+            state.enrol_click(7, 5, 2),
             Err(ClickError::NoSuchPerson { .. })
         ));
+        // Frame 5 after frame 6 came: still frame 5 (the server decides
+        // whether it holds it).
         state.on_people(people(6, 2), now);
-        assert_eq!(
-            state.enrol_click(5, 1),
-            Err(ClickError::FrameMovedOn {
-                clicked: 5,
-                newest: 6
-            })
-        );
+        assert_eq!(state.enrol_click(7, 5, 1), in_frame(5, 1));
         // Another robot's people are not ours.
         let mut other = people(9, 1);
         other.robot_id = "r2".into();
         state.on_people(other, now);
-        assert!(state.enrol_click(6, 0).is_ok());
+        assert!(matches!(
+            state.enrol_click(7, 6, 2),
+            Err(ClickError::NoSuchPerson { .. })
+        ));
+        let snapshot = state.snapshot(now);
+        assert_eq!(snapshot["people"]["run_id"], "7");
+        assert!(snapshot["enrol_frame_not_held"].is_null());
+        state.on_telemetry(Telemetry {
+            node: SERVER_NODE.into(),
+            robot_id: "r1".into(),
+            counters: [("enrol_frame_not_held".to_string(), 3)].into(),
+            ..Telemetry::default()
+        });
+        assert_eq!(state.snapshot(now)["enrol_frame_not_held"], 3);
     }
 
     #[test]

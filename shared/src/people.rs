@@ -7,7 +7,8 @@
 //! template's colour. It is JSON on the stream key itself (no bincode, no
 //! mirror) because only viewers read it, every generic tool can, and it is a
 //! few kB at most at the server's frame rate. The numbering is the one
-//! `CommandAction::EnrollTarget { person_index }` takes.
+//! `CommandAction::EnrollTarget { person_index }` takes, and `run_id` with
+//! `frame_sequence` name the frame for `CommandAction::EnrollTargetInFrame`.
 
 use serde::{Deserialize, Serialize};
 
@@ -40,6 +41,11 @@ pub struct PersonView {
 pub struct PeopleFrame {
     /// Robot the frame came from.
     pub robot_id: String,
+    /// Run id of the [`crate::wire::StereoFrame`] the people were found in
+    /// (with `frame_sequence` it names the frame for
+    /// `CommandAction::EnrollTargetInFrame`); 0 from builds before it.
+    #[serde(default)]
+    pub run_id: u64,
     /// Sequence of the [`crate::wire::StereoFrame`] the people were found in.
     pub frame_sequence: u64,
     /// Its capture time, ns since the Unix epoch (robot clock).
@@ -107,6 +113,7 @@ mod tests {
     fn frame() -> PeopleFrame {
         PeopleFrame {
             robot_id: "r1".into(),
+            run_id: 7,
             frame_sequence: 7,
             capture_ns: 1_000,
             image_width_px: 640,

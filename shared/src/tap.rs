@@ -167,7 +167,7 @@ pub enum TapError {
 }
 
 /// The shape [`command_from_json`] accepts, for error messages and docs.
-pub const COMMAND_JSON_SHAPE: &str = r#"{"kind":"Command","schema_version":2,"robot_id":"<robot>","operator":"<who>","issued_ns":<ns since epoch>,"action":"start_following"|"stop_following"|"e_stop"|"clear_e_stop"|{"enroll_target":{"person_index":<n>|null}}} (kind and schema_version optional)"#;
+pub const COMMAND_JSON_SHAPE: &str = r#"{"kind":"Command","schema_version":2,"robot_id":"<robot>","operator":"<who>","issued_ns":<ns since epoch>,"action":"start_following"|"stop_following"|"e_stop"|"clear_e_stop"|{"enroll_target":{"person_index":<n>|null}}|{"enroll_target_in_frame":{"person_index":<n>|null,"run_id":<run id>,"frame_sequence":<seq>}}} (kind and schema_version optional)"#;
 
 /// Oldest schema version whose command JSON [`command_from_json`] still
 /// accepts: the command's fields have not changed since.
@@ -197,6 +197,12 @@ enum ActionJson {
     },
     EStop,
     ClearEStop,
+    EnrollTargetInFrame {
+        #[serde(default)]
+        person_index: Option<u32>,
+        run_id: u64,
+        frame_sequence: u64,
+    },
 }
 
 impl From<ActionJson> for CommandAction {
@@ -209,6 +215,15 @@ impl From<ActionJson> for CommandAction {
             }
             ActionJson::EStop => CommandAction::EStop,
             ActionJson::ClearEStop => CommandAction::ClearEStop,
+            ActionJson::EnrollTargetInFrame {
+                person_index,
+                run_id,
+                frame_sequence,
+            } => CommandAction::EnrollTargetInFrame {
+                person_index,
+                run_id,
+                frame_sequence,
+            },
         }
     }
 }
@@ -409,6 +424,11 @@ mod tests {
             },
             CommandAction::EStop,
             CommandAction::ClearEStop,
+            CommandAction::EnrollTargetInFrame {
+                person_index: Some(1),
+                run_id: u64::MAX - 3,
+                frame_sequence: 42,
+            },
         ]
         .into_iter()
         .enumerate()
@@ -626,5 +646,77 @@ mod tests {
             let _ = decode_command(&bytes, "zenoh/bytes");
             let _ = command_from_json(&bytes);
         }
+    }
+}
+
+#[cfg(test)]
+mod enrol_in_frame_compat {
+    use super::*;
+
+    fn command(action: CommandAction) -> Command {
+        Command {
+            robot_id: "r1".into(),
+            operator: "op".into(),
+            issued_ns: 5,
+            action,
+        }
+    }
+
+    /// Commands as builds before `EnrollTargetInFrame` encoded them (bytes
+    /// pinned): they still decode to the same command, and encode the same.
+    #[test]
+    fn commands_of_older_builds_still_decode() {
+        let old: [(&[u8], CommandAction); 2] = [
+            (
+                &[83, 70, 76, 87, 2, 0, 4, 2, 114, 49, 2, 111, 112, 5, 2, 1, 2],
+                CommandAction::EnrollTarget {
+                    person_index: Some(2),
+                },
+            ),
+            (
+                &[83, 70, 76, 87, 2, 0, 4, 2, 114, 49, 2, 111, 112, 5, 4],
+                CommandAction::ClearEStop,
+            ),
+        ];
+        for (bytes, action) in old {
+            let expected = command(action);
+            assert_eq!(
+                wire::decode::<Command>(bytes).ok().as_ref(),
+                Some(&expected)
+            );
+            assert_eq!(wire::encode(&expected), bytes);
+        }
+        let json = br#"{"robot_id":"r1","operator":"op","issued_ns":5,"action":{"enroll_target":{"person_index":2}}}"#;
+        assert_eq!(
+            command_from_json(json),
+            Ok(command(CommandAction::EnrollTarget {
+                person_index: Some(2)
+            }))
+        );
+    }
+
+    #[test]
+    fn a_command_naming_its_frame_round_trips_in_both_forms() {
+        let expected = command(CommandAction::EnrollTargetInFrame {
+            person_index: Some(1),
+            run_id: 0xDEAD_BEEF_0123_4567,
+            frame_sequence: 42,
+        });
+        let bytes = wire::encode(&expected);
+        // The variant after the five older ones.
+        assert_eq!(bytes[14], 5);
+        assert_eq!(
+            wire::decode::<Command>(&bytes).ok().as_ref(),
+            Some(&expected)
+        );
+        let json = br#"{"robot_id":"r1","operator":"op","issued_ns":5,"action":{"enroll_target_in_frame":{"person_index":1,"run_id":16045690981116495207,"frame_sequence":42}}}"#;
+        assert_eq!(command_from_json(json).as_ref(), Ok(&expected));
+        assert_eq!(
+            expected.json_view()["action"]["enroll_target_in_frame"]["run_id"],
+            0xDEAD_BEEF_0123_4567_u64
+        );
+        // Without the frame's identity it is refused, not guessed.
+        let missing = br#"{"robot_id":"r1","operator":"op","issued_ns":5,"action":{"enroll_target_in_frame":{"person_index":1,"frame_sequence":42}}}"#;
+        assert!(command_from_json(missing).is_err());
     }
 }

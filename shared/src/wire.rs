@@ -617,6 +617,19 @@ pub enum CommandAction {
     EStop,
     /// Release a latched e-stop (the controller returns to idle).
     ClearEStop,
+    /// Take the target's template from a named frame the server published
+    /// people for (`follow/<r>/people`): the person with this index as that
+    /// frame numbered them, else the largest, most central one. The server
+    /// keeps its last few such frames; an older one is refused. Appended
+    /// last so the binary form of the variants above is unchanged.
+    EnrollTargetInFrame {
+        /// Person index in that frame.
+        person_index: Option<u32>,
+        /// [`StereoFrame::run_id`] of the frame.
+        run_id: u64,
+        /// [`StereoFrame::sequence`] of the frame.
+        frame_sequence: u64,
+    },
 }
 
 /// An operator command for one robot.
@@ -872,6 +885,7 @@ mod tests {
         fn arb_command()(robot_id in "[a-z0-9-]{1,12}", operator in ".{0,16}", issued_ns: u64,
                          action in prop_oneof![Just(CommandAction::StartFollowing), Just(CommandAction::StopFollowing),
                             any::<Option<u32>>().prop_map(|person_index| CommandAction::EnrollTarget { person_index }),
+                            (any::<Option<u32>>(), any::<u64>(), any::<u64>()).prop_map(|(person_index, run_id, frame_sequence)| CommandAction::EnrollTargetInFrame { person_index, run_id, frame_sequence }),
                             Just(CommandAction::EStop), Just(CommandAction::ClearEStop)]) -> Command {
             Command { robot_id, operator, issued_ns, action }
         }

@@ -335,6 +335,7 @@ async fn a_recording_carries_the_live_servers_foxglove_topics_and_schemas() {
         .expect("put frame");
     let people = PeopleFrame {
         robot_id: robot.into(),
+        run_id: 7,
         frame_sequence: 1,
         capture_ns: frame.left_capture_ns,
         image_width_px: 640,
@@ -534,7 +535,11 @@ async fn a_recording_carries_the_live_servers_foxglove_topics_and_schemas() {
         root.join("models/openpose-mobilenet-thin.onnx"),
         root.join("models/onnxruntime.path"),
     ];
-    if model.iter().all(|p| p.is_file()) {
+    if e2e_tests::require_inputs(
+        "mcap_record replay progress check",
+        &e2e_tests::missing_files(&model),
+        e2e_tests::SETUP,
+    ) {
         let out = dir.path().join("view.replay.mcap");
         let replay = Command::new(workspace_binary("perception-server"))
             .arg("replay")
@@ -558,7 +563,5 @@ async fn a_recording_carries_the_live_servers_foxglove_topics_and_schemas() {
                 "no progress line {step:?} on stderr: {progress}"
             );
         }
-    } else {
-        eprintln!("SKIP the replay progress check: no model (run `bash deploy/setup.sh`)");
     }
 }

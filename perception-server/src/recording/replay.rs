@@ -16,12 +16,13 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use sf_shared::keys::RobotKeys;
 use sf_shared::pairing::{FramePairer, PairerConfig};
-use sf_shared::wire::{CommandAction, StereoFrame};
+use sf_shared::wire::{CommandAction, StereoFrame, StereoImages};
 
 use super::compare::{Comparison, Verdict};
 use super::read::{Decoded, Recording};
 use super::{replay_topic, McapWriter, RecordingError, REPLAY_CHUNK};
 use crate::ident::Template;
+use crate::server::people::ShownFrame;
 use crate::server::{Perception, RobotState, ServerConfig};
 
 /// How fast frames are fed.
@@ -304,9 +305,26 @@ pub fn replay<W: Write + Seek>(
                 replayer.robot(&estimate.robot_id).recorded.push(verdict);
             }
             Decoded::Command(command) => {
-                if let CommandAction::EnrollTarget { person_index } = command.action {
-                    let robot = replayer.robot(&command.robot_id);
-                    let reply = perception.enrol(&mut robot.state, person_index);
+                let robot = replayer.robot(&command.robot_id);
+                let reply = match command.action {
+                    CommandAction::EnrollTarget { person_index } => {
+                        Some(perception.enrol(&mut robot.state, person_index))
+                    }
+                    // The live server held the frames it published people
+                    // for; replay holds every processed one (a superset).
+                    CommandAction::EnrollTargetInFrame {
+                        person_index,
+                        run_id,
+                        frame_sequence,
+                    } => Some(perception.enrol_in_frame(
+                        &mut robot.state,
+                        run_id,
+                        frame_sequence,
+                        person_index,
+                    )),
+                    _ => None,
+                };
+                if let Some(reply) = reply {
                     robot.enrolments.0 += 1;
                     robot.enrolments.1 += u64::from(reply.ok);
                 }
@@ -357,6 +375,13 @@ fn process<W: Write + Seek>(
     let robot = replayer.robot(&pair.robot_id);
     match perception.process(&mut robot.state, pair, Instant::now()) {
         Ok(estimate) => {
+            if let StereoImages::Pair { left_jpeg, .. } = &pair.images {
+                robot.state.shown.push(ShownFrame {
+                    run_id: pair.run_id,
+                    sequence: pair.sequence,
+                    left_jpeg: left_jpeg.clone(),
+                });
+            }
             robot.replayed.push(Verdict::from(&estimate));
             // A robot id the keys refuse cannot have been recorded from zenoh.
             if let Ok(keys) = RobotKeys::new(&pair.robot_id) {

@@ -2,6 +2,8 @@
 //! the left view's detections of one processed frame as a
 //! [`PeopleFrame`]. Pure: people, similarities and template in, message out.
 
+use std::collections::VecDeque;
+
 use sf_shared::people::{PeopleFrame, PersonView, MAX_PEOPLE};
 
 use crate::ident::descriptor::Descriptor;
@@ -14,6 +16,8 @@ use crate::pose::Person;
 pub struct PeopleScene<'a> {
     /// The robot.
     pub robot_id: &'a str,
+    /// The frame's run id.
+    pub run_id: u64,
     /// The frame's sequence.
     pub frame_sequence: u64,
     /// Its capture time, ns.
@@ -59,6 +63,7 @@ pub fn people_frame(scene: &PeopleScene<'_>) -> PeopleFrame {
         .collect::<Vec<_>>();
     PeopleFrame {
         robot_id: scene.robot_id.to_string(),
+        run_id: scene.run_id,
         frame_sequence: scene.frame_sequence,
         capture_ns: scene.capture_ns,
         image_width_px: scene.image_size_px[0],
@@ -74,6 +79,63 @@ pub fn people_frame(scene: &PeopleScene<'_>) -> PeopleFrame {
             .filter_map(|l| Some([u8::try_from(l.a).ok()?, u8::try_from(l.b).ok()?]))
             .collect(),
         template_rgb: scene.template.map(|t| swatch_rgb(&t.current)),
+    }
+}
+
+/// Frames whose people a robot's server last published, kept for
+/// `EnrollTargetInFrame`: a console names the frame it showed, and the
+/// server enrols from that frame's left view even when newer ones came since.
+pub const SHOWN_FRAMES: usize = 8;
+
+/// One frame the people were published for: its identity and its left JPEG
+/// as the robot sent it (tens of kB; decoded only when enrolled from).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ShownFrame {
+    /// `StereoFrame::run_id`.
+    pub run_id: u64,
+    /// `StereoFrame::sequence`.
+    pub sequence: u64,
+    /// The left view's JPEG.
+    pub left_jpeg: Vec<u8>,
+}
+
+/// The last [`SHOWN_FRAMES`] frames people were published for, oldest
+/// first: a fixed bound, whatever arrives.
+#[derive(Debug, Default)]
+pub struct ShownFrames {
+    frames: VecDeque<ShownFrame>,
+}
+
+impl ShownFrames {
+    /// Keeps `frame`, forgetting the oldest past [`SHOWN_FRAMES`].
+    pub fn push(&mut self, frame: ShownFrame) {
+        if self.frames.len() >= SHOWN_FRAMES {
+            self.frames.pop_front();
+        }
+        self.frames.push_back(frame);
+    }
+
+    /// The frame `run_id`/`sequence`, if still held.
+    pub fn get(&self, run_id: u64, sequence: u64) -> Option<&ShownFrame> {
+        self.frames
+            .iter()
+            .rev()
+            .find(|f| f.run_id == run_id && f.sequence == sequence)
+    }
+
+    /// The newest frame held.
+    pub fn latest(&self) -> Option<&ShownFrame> {
+        self.frames.back()
+    }
+
+    /// Frames held.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Whether none is held.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
     }
 }
 
@@ -184,6 +246,7 @@ mod tests {
         }];
         let frame = people_frame(&PeopleScene {
             robot_id: "r1",
+            run_id: 3,
             frame_sequence: 9,
             capture_ns: 5,
             image_size_px: [640, 480],
@@ -202,10 +265,12 @@ mod tests {
         assert_eq!(frame.target_index, Some(1));
         assert_eq!(frame.limbs, vec![[0, 1]]);
         assert_eq!(frame.template_rgb, None);
+        assert_eq!((frame.run_id, frame.frame_sequence), (3, 9));
         let out_of_range = people_frame(&PeopleScene {
             target: Some(5),
             ..PeopleScene {
                 robot_id: "r1",
+                run_id: 3,
                 frame_sequence: 9,
                 capture_ns: 5,
                 image_size_px: [640, 480],
@@ -217,5 +282,28 @@ mod tests {
             }
         });
         assert_eq!(out_of_range.target_index, None);
+    }
+
+    #[test]
+    fn the_shown_frames_are_the_last_few_only() {
+        let mut shown = ShownFrames::default();
+        assert!(shown.is_empty() && shown.latest().is_none());
+        for sequence in 0..20 {
+            shown.push(ShownFrame {
+                run_id: 4,
+                sequence,
+                left_jpeg: vec![sequence as u8],
+            });
+        }
+        assert_eq!(shown.len(), SHOWN_FRAMES);
+        assert_eq!(shown.latest().map(|f| f.sequence), Some(19));
+        assert!(shown.get(4, 20 - SHOWN_FRAMES as u64 - 1).is_none());
+        assert_eq!(
+            shown
+                .get(4, 20 - SHOWN_FRAMES as u64)
+                .map(|f| f.left_jpeg.clone()),
+            Some(vec![12])
+        );
+        assert!(shown.get(5, 19).is_none(), "another run's frame");
     }
 }

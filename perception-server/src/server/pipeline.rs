@@ -291,6 +291,9 @@ pub struct RobotState {
     pub pairs_since_full_look: u32,
     /// The last estimate published.
     pub last_estimate: Option<TargetEstimate>,
+    /// The frames whose people were last published, for enrolment from a
+    /// named frame ([`Perception::enrol_in_frame`]).
+    pub shown: super::people::ShownFrames,
 }
 
 impl RobotState {
@@ -311,6 +314,7 @@ impl RobotState {
             last_pass: None,
             pairs_since_full_look: 0,
             last_estimate: None,
+            shown: super::people::ShownFrames::default(),
         };
         if let Some(path) = state.template_path.clone() {
             if path.is_file() {
@@ -992,20 +996,83 @@ impl<D: PoseDetector> Perception<D> {
     /// Takes the robot's template from its last frame: the person with
     /// `person_index`, else the largest, most central one.
     pub fn enrol(&mut self, robot: &mut RobotState, person_index: Option<u32>) -> EnrolReply {
-        let mut reply = EnrolReply {
-            ok: false,
-            robot: robot.robot_id.clone(),
-            frame_sequence: None,
-            person_index: None,
-            bbox: None,
-            saved_to: None,
-            error: None,
-        };
-        let Some((sequence, image)) = robot.last_left.as_ref() else {
+        let Some((sequence, image)) = robot.last_left.take() else {
+            let mut reply = enrol_refusal(robot);
             reply.error = Some("no frame received from this robot yet".into());
             return reply;
         };
-        reply.frame_sequence = Some(*sequence);
+        let reply = self.enrol_from(robot, sequence, &image, person_index);
+        robot.last_left = Some((sequence, image));
+        reply
+    }
+
+    /// Takes the robot's template from the frame `run_id`/`frame_sequence`
+    /// its people were published for (held in [`RobotState::shown`]), so
+    /// the index means the person a console showed for that frame. A frame
+    /// no longer held is refused and counted (`enrol_frame_not_held`).
+    pub fn enrol_in_frame(
+        &mut self,
+        robot: &mut RobotState,
+        run_id: u64,
+        frame_sequence: u64,
+        person_index: Option<u32>,
+    ) -> EnrolReply {
+        let Some(shown) = robot.shown.get(run_id, frame_sequence).cloned() else {
+            robot.count("enrol_frame_not_held");
+            let mut reply = enrol_refusal(robot);
+            reply.frame_sequence = Some(frame_sequence);
+            reply.error = Some(format!(
+                "frame {frame_sequence} of run {run_id:016x} is no longer held \
+                 (the server keeps the last {} frames it published people for): \
+                 pick the person on a newer frame",
+                super::people::SHOWN_FRAMES
+            ));
+            return reply;
+        };
+        self.enrol_from_shown(robot, &shown, person_index)
+    }
+
+    /// Takes the robot's template from the newest frame its people were
+    /// published for, else its last frame (`EnrollTarget`).
+    pub fn enrol_latest_shown(
+        &mut self,
+        robot: &mut RobotState,
+        person_index: Option<u32>,
+    ) -> EnrolReply {
+        match robot.shown.latest().cloned() {
+            Some(shown) => self.enrol_from_shown(robot, &shown, person_index),
+            None => self.enrol(robot, person_index),
+        }
+    }
+
+    fn enrol_from_shown(
+        &mut self,
+        robot: &mut RobotState,
+        shown: &super::people::ShownFrame,
+        person_index: Option<u32>,
+    ) -> EnrolReply {
+        match decode_jpeg(&shown.left_jpeg, View::Left, shown.sequence) {
+            Ok(image) => self.enrol_from(robot, shown.sequence, &image, person_index),
+            Err(err) => {
+                let mut reply = enrol_refusal(robot);
+                reply.frame_sequence = Some(shown.sequence);
+                reply.error = Some(err.to_string());
+                reply
+            }
+        }
+    }
+
+    /// Enrols the person `person_index` (else the largest, most central
+    /// one) of `image`, the left view of frame `sequence`.
+    fn enrol_from(
+        &mut self,
+        robot: &mut RobotState,
+        sequence: u64,
+        image: &Mat,
+        person_index: Option<u32>,
+    ) -> EnrolReply {
+        let mut reply = enrol_refusal(robot);
+        reply.frame_sequence = Some(sequence);
         let people = match self.pose.detect(image) {
             Ok(detection) => detection.people,
             Err(err) => {
@@ -1051,6 +1118,19 @@ impl<D: PoseDetector> Perception<D> {
         robot.count("enrolments");
         reply.ok = true;
         reply
+    }
+}
+
+/// A refusal for `robot`, to fill in.
+fn enrol_refusal(robot: &RobotState) -> EnrolReply {
+    EnrolReply {
+        ok: false,
+        robot: robot.robot_id.clone(),
+        frame_sequence: None,
+        person_index: None,
+        bbox: None,
+        saved_to: None,
+        error: None,
     }
 }
 

@@ -13,6 +13,7 @@ use sf_shared::geometry::PinholeRig;
 use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages, TrackState};
 
 use super::detector::{Request, ScriptedDetector};
+use super::people::{swatch_rgb, ShownFrame, SHOWN_FRAMES};
 use super::pipeline::{
     decode_jpeg, FullLook, PairPass, PairStrategy, Perception, RightView, RobotState,
 };
@@ -397,4 +398,86 @@ fn a_certain_track_runs_on_tracking_crops_with_full_looks_at_the_interval() {
             estimate.range_m
         );
     }
+}
+
+/// The left JPEG of `frame`, as the server keeps it once the frame's people
+/// are published.
+fn shown(frame: &StereoFrame) -> ShownFrame {
+    let StereoImages::Pair { left_jpeg, .. } = &frame.images else {
+        panic!("a pair");
+    };
+    ShownFrame {
+        run_id: frame.run_id,
+        sequence: frame.sequence,
+        left_jpeg: left_jpeg.clone(),
+    }
+}
+
+fn template_rgb(robot: &RobotState) -> [u8; 3] {
+    swatch_rgb(&robot.template.as_ref().expect("a template").current)
+}
+
+#[test]
+fn enrolment_takes_the_named_frame_and_refuses_one_no_longer_held() {
+    let rig = PinholeRig::paper();
+    let mut perception = perception(ScriptedDetector::new());
+    let mut robot = RobotState::new("r1", None, &TrackConfig::default());
+    // The same person, red in frame 1 and blue in frame 2 (the newest).
+    for (sequence, shirt) in [(1, RED), (2, BLUE)] {
+        let frame = frame(
+            &rig,
+            perception.detector_mut(),
+            sequence,
+            &[body(&rig, 2.5, 0.0, shirt)],
+        );
+        perception
+            .process(&mut robot, &frame, Instant::now())
+            .expect("frame");
+        robot.shown.push(shown(&frame));
+    }
+    assert_eq!(robot.last_left.as_ref().map(|(s, _)| *s), Some(2));
+
+    // Named frame 1: the red template, though frame 2 is the latest.
+    let reply = perception.enrol_in_frame(&mut robot, 1, 1, Some(0));
+    assert!(reply.ok, "{reply:?}");
+    assert_eq!(reply.frame_sequence, Some(1));
+    let [r, g, b] = template_rgb(&robot);
+    assert!(
+        r > 150 && b < 120 && g < 120,
+        "red expected, got {:?}",
+        [r, g, b]
+    );
+
+    // `EnrollTarget` (no frame named) keeps taking the newest: blue.
+    let reply = perception.enrol_latest_shown(&mut robot, Some(0));
+    assert_eq!(reply.frame_sequence, Some(2));
+    let [r, g, b] = template_rgb(&robot);
+    assert!(b > 150 && r < 120, "blue expected, got {:?}", [r, g, b]);
+
+    // Another run's frame 1 is not this one.
+    let reply = perception.enrol_in_frame(&mut robot, 2, 1, Some(0));
+    assert!(!reply.ok);
+
+    // SHOWN_FRAMES newer frames later, frame 1 is gone: refused, counted,
+    // and the template stays.
+    for sequence in 3..3 + SHOWN_FRAMES as u64 {
+        let frame = frame(
+            &rig,
+            perception.detector_mut(),
+            sequence,
+            &[body(&rig, 2.5, 0.0, GREEN)],
+        );
+        robot.shown.push(shown(&frame));
+    }
+    assert_eq!(robot.shown.len(), SHOWN_FRAMES);
+    let before = template_rgb(&robot);
+    let reply = perception.enrol_in_frame(&mut robot, 1, 1, Some(0));
+    assert!(!reply.ok);
+    let error = reply.error.unwrap_or_default();
+    assert!(error.contains("no longer held"), "{error}");
+    assert_eq!(count(&robot, "enrol_frame_not_held"), 2);
+    assert_eq!(template_rgb(&robot), before);
+    // The oldest still held is enrolled from.
+    let reply = perception.enrol_in_frame(&mut robot, 1, 3, Some(0));
+    assert!(reply.ok, "{reply:?}");
 }

@@ -37,14 +37,15 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use opencv::core::Mat;
 use opencv::prelude::*;
 use sf_shared::fleet::FleetWatch;
 use sf_shared::keys::{self, RobotKeys};
 use sf_shared::log_limit::{self, LogLimiter};
 use sf_shared::pairing::{FramePairer, PairerConfig};
 use sf_shared::publish::{declare_server_alive, PreviewPublisher, StreamPublisher};
-use sf_shared::wire::{self, Command, CommandAction, StereoFrame, TargetEstimate, Telemetry};
+use sf_shared::wire::{
+    self, Command, CommandAction, StereoFrame, StereoImages, TargetEstimate, Telemetry,
+};
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Publisher;
@@ -55,6 +56,7 @@ use zenoh::{Session, Wait};
 use super::admission::{Admission, Admit};
 use super::config::ServerConfig;
 use super::ownership::Ownership;
+use super::people::ShownFrame;
 use super::pipeline::{EnrolReply, PairStrategy, Perception, RobotState};
 use crate::calib::{CalibError, StereoCalibration};
 use crate::fastpath::{CropDetector, FastPathConfig, FastPathError};
@@ -101,6 +103,9 @@ fn declare_error(what: impl Into<String>, err: impl std::fmt::Display) -> Servic
 struct EnrolRequest {
     robot: String,
     person_index: Option<u32>,
+    /// `(run_id, sequence)` of the people frame named
+    /// (`EnrollTargetInFrame`); `None`: the newest one (`EnrollTarget`).
+    frame: Option<(u64, u64)>,
     reply: Option<tokio::sync::oneshot::Sender<EnrolReply>>,
 }
 
@@ -275,12 +280,20 @@ impl Inbox {
         if !state.ownership.owns(&robot) {
             return;
         }
-        match wire::decode::<Command>(&bytes) {
-            Ok(Command {
-                action: CommandAction::EnrollTarget { person_index },
-                robot_id,
-                ..
-            }) if robot_id == robot => {
+        let decoded = wire::decode::<Command>(&bytes).map(|command| {
+            let enrolment = match command.action {
+                CommandAction::EnrollTarget { person_index } => Some((person_index, None)),
+                CommandAction::EnrollTargetInFrame {
+                    person_index,
+                    run_id,
+                    frame_sequence,
+                } => Some((person_index, Some((run_id, frame_sequence)))),
+                _ => None,
+            };
+            (command.robot_id, enrolment)
+        });
+        match decoded {
+            Ok((robot_id, Some((person_index, frame)))) if robot_id == robot => {
                 state.count(&robot, "enrol_commands");
                 if !state.admission.contains(&robot) {
                     return;
@@ -290,6 +303,7 @@ impl Inbox {
                     EnrolRequest {
                         robot,
                         person_index,
+                        frame,
                         reply: None,
                     },
                 );
@@ -350,9 +364,6 @@ struct ServedRobot {
     preview: Option<PreviewPublisher>,
     /// `follow/<r>/people` (JSON, docs/operator.md).
     people: Publisher<'static>,
-    /// The left image of the last people frame published: enrolment takes
-    /// the person by the index a console showed for that frame.
-    people_image: Option<(u64, Mat)>,
     /// When people were last detected for a robot without a template.
     people_detected_at: Option<Instant>,
     _alive: LivelinessToken,
@@ -512,7 +523,6 @@ impl Worker {
                     telemetry,
                     preview,
                     people,
-                    people_image: None,
                     people_detected_at: None,
                     _alive: alive,
                     _serving: serving,
@@ -643,7 +653,7 @@ impl Worker {
                     }
                     served.state.count("estimates_unpublished");
                 }
-                publish_people(&mut self.perception, served);
+                publish_people(&mut self.perception, served, frame);
                 // Drawn only when one is due: off the preview interval it
                 // costs one clock read.
                 if let Some(publisher) = served.preview.as_mut() {
@@ -701,22 +711,20 @@ impl Worker {
         let reply = match self.serve_robot(&request.robot) {
             Err(err) => refused(&request.robot, &err.to_string()),
             Ok(()) => match self.robots.get_mut(&request.robot) {
-                Some(served) => {
-                    // Enrol from the frame whose people were last published,
-                    // so the index means the person the console numbered.
-                    let latest = served
-                        .people_image
-                        .take()
-                        .map(|shown| served.state.last_left.replace(shown));
-                    let reply = self
+                // Enrol from a frame whose people were published (the named
+                // one, else the newest), so the index means the person the
+                // console numbered.
+                Some(served) => match request.frame {
+                    Some((run_id, sequence)) => self.perception.enrol_in_frame(
+                        &mut served.state,
+                        run_id,
+                        sequence,
+                        request.person_index,
+                    ),
+                    None => self
                         .perception
-                        .enrol(&mut served.state, request.person_index);
-                    if let Some(latest) = latest {
-                        served.people_image =
-                            std::mem::replace(&mut served.state.last_left, latest);
-                    }
-                    reply
-                }
+                        .enrol_latest_shown(&mut served.state, request.person_index),
+                },
                 None => refused(&request.robot, "robot not served"),
             },
         };
@@ -824,7 +832,7 @@ const NO_TEMPLATE_PEOPLE_PERIOD: Duration = Duration::from_millis(500);
 /// (`follow/<r>/people`): its left view's detections with their similarity
 /// to the template, or, without a template, a left-view detection of its own
 /// (rate-limited) so an operator can pick whom to enrol.
-fn publish_people(perception: &mut Perception, served: &mut ServedRobot) {
+fn publish_people(perception: &mut Perception, served: &mut ServedRobot, shown: &StereoFrame) {
     let state = &served.state;
     let Some((sequence, image)) = state.last_left.as_ref() else {
         return;
@@ -865,6 +873,7 @@ fn publish_people(perception: &mut Perception, served: &mut ServedRobot) {
     let capture_ns = state.last_estimate.as_ref().map_or(0, |e| e.capture_ns);
     let frame = super::people::people_frame(&super::people::PeopleScene {
         robot_id: &state.robot_id,
+        run_id: shown.run_id,
         frame_sequence: *sequence,
         capture_ns,
         image_size_px: [
@@ -877,10 +886,20 @@ fn publish_people(perception: &mut Perception, served: &mut ServedRobot) {
         limbs: &perception.layout().pairs,
         template: state.template.as_ref(),
     });
-    let held = image.try_clone().ok().map(|copy| (*sequence, copy));
+    // The left JPEG as it came (the decoded view is 20-odd times larger).
+    let held = match &shown.images {
+        StereoImages::Pair { left_jpeg, .. } if shown.sequence == *sequence => Some(ShownFrame {
+            run_id: shown.run_id,
+            sequence: *sequence,
+            left_jpeg: left_jpeg.clone(),
+        }),
+        _ => None,
+    };
     match served.people.put(sf_shared::people::encode(&frame)).wait() {
         Ok(()) => {
-            served.people_image = held;
+            if let Some(held) = held {
+                served.state.shown.push(held);
+            }
             served.state.count("people_published");
         }
         Err(err) => {
@@ -1100,6 +1119,7 @@ pub async fn serve(
                     EnrolRequest {
                         robot: robot.clone(),
                         person_index,
+                        frame: None,
                         reply: Some(tx),
                     },
                 );

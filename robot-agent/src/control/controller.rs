@@ -418,7 +418,9 @@ impl FollowController {
                 self.reset_loops();
                 CommandOutcome::Applied
             }
-            CommandAction::EnrollTarget { .. } => CommandOutcome::NotForController,
+            CommandAction::EnrollTarget { .. } | CommandAction::EnrollTargetInFrame { .. } => {
+                CommandOutcome::NotForController
+            }
         }
     }
 

@@ -41,6 +41,15 @@ const SAME_RUN_TOLERANCE_M: f64 = 0.05;
 /// 2 m, and measured 0.255 m (docs/simulation.md): the bound guards that.
 const WALKING_RMSE_M: f64 = 0.3;
 
+/// Follow rmse bound while walking where someone hides or mimics the
+/// target (crossing, look-alike), metres. While the target is coasted or
+/// ambiguous the robot may steer but must not speed up, so the gap opens by
+/// design and re-closes afterwards: crossing measured 0.28-0.29 m alone and
+/// 0.335 m with a second lock-step run beside it on 2 cores (the lock-step
+/// clock still runs at wall pace between frames, so load moves these
+/// figures: docs/simulation.md).
+const HIDDEN_TARGET_RMSE_M: f64 = 0.4;
+
 /// The same for the brisk walk (0.65 m/s): goal 0.4 m, measured 0.439 m.
 const BRISK_RMSE_M: f64 = 0.5;
 
@@ -155,7 +164,7 @@ fn crossing_person_is_never_followed() {
     let Some(report) = lock_step("crossing") else {
         return;
     };
-    assert_follows_while_walking("crossing", &report, WALKING_RMSE_M);
+    assert_follows_while_walking("crossing", &report, HIDDEN_TARGET_RMSE_M);
     assert_eq!(report.wrong_target_s, 0.0, "{}", report.summary());
 }
 
@@ -181,7 +190,7 @@ fn lookalike_is_never_followed_for_more_than_a_second() {
     let Some(report) = lock_step("lookalike") else {
         return;
     };
-    assert_follows_while_walking("lookalike", &report, WALKING_RMSE_M);
+    assert_follows_while_walking("lookalike", &report, HIDDEN_TARGET_RMSE_M);
     assert!(
         report.lookalike_longest_s <= 1.0,
         "followed the look-alike for {:.1} s",

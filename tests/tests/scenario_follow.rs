@@ -44,10 +44,9 @@ const WALKING_RMSE_M: f64 = 0.3;
 /// Follow rmse bound while walking where someone hides or mimics the
 /// target (crossing, look-alike), metres. While the target is coasted or
 /// ambiguous the robot may steer but must not speed up, so the gap opens by
-/// design and re-closes afterwards: crossing measured 0.28-0.29 m alone and
-/// 0.335 m with a second lock-step run beside it on 2 cores (the lock-step
-/// clock still runs at wall pace between frames, so load moves these
-/// figures: docs/simulation.md).
+/// design and re-closes afterwards: crossing measured 0.27-0.335 m over four
+/// runs on 2 cores (the lock-step clock still runs at wall pace between
+/// frames, so load moves these figures: docs/simulation.md).
 const HIDDEN_TARGET_RMSE_M: f64 = 0.4;
 
 /// The same for the brisk walk (0.65 m/s): goal 0.4 m, measured 0.439 m.

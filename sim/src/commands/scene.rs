@@ -106,55 +106,7 @@ pub enum Action {
         person: Option<u32>,
     },
     /// The agent in simulation: sim Pioneer, sim cameras, truth file.
-    Run {
-        /// Scenario file.
-        #[arg(long)]
-        scenario: PathBuf,
-        /// Agent config (TOML); defaults apply to every key it leaves out.
-        #[arg(short = 'c', long)]
-        config: Option<PathBuf>,
-        /// Robot id (overrides `robot_id`).
-        #[arg(long)]
-        robot_id: Option<String>,
-        /// Endpoint to connect to (repeatable).
-        #[arg(short = 'e', long = "connect")]
-        connect: Vec<String>,
-        /// Endpoint to listen on (repeatable).
-        #[arg(short = 'l', long = "listen")]
-        listen: Vec<String>,
-        /// Where to write the truth of every frame (JSON lines).
-        #[arg(long)]
-        truth: PathBuf,
-        /// Each frame waits for the previous frame's estimate (at most this
-        /// many seconds of wall time) on a virtual clock that stands still
-        /// while it waits, instead of running on the wall clock.
-        #[arg(long, value_name = "TIMEOUT_S")]
-        lock_step: Option<f64>,
-        /// Camera rate instead of the scenario's (lock-step runs take one
-        /// server answer per frame, so fewer frames make shorter runs).
-        #[arg(long)]
-        frame_rate_hz: Option<f64>,
-        /// Lock-step: wall time added to every frame's pause (a slower
-        /// machine; the run must come out the same).
-        #[arg(long, default_value_t = 0, value_name = "MS")]
-        extra_pause_ms: u64,
-        /// Damage the published frames numbered FIRST..END (from 0, END
-        /// excluded): alternately wiped JPEG headers and cut messages.
-        #[arg(long, value_name = "FIRST..END", value_parser = parse_frame_range)]
-        corrupt_frames: Option<std::ops::Range<u64>>,
-        /// Corrupt each serial byte (both ways) with probability PROB while
-        /// scenario time is in START_S..END_S.
-        #[arg(long, value_name = "START_S..END_S@PROB", value_parser = parse_serial_noise)]
-        serial_noise: Option<SerialNoise>,
-        /// Follow once the perception server answers with a template loaded.
-        #[arg(long)]
-        follow: bool,
-        /// Lock-step: virtual perception latency, `measured` (the server's
-        /// newest per-pair time, `TargetEstimate.timings.total_ms`) or a
-        /// fixed number of milliseconds (0: none).
-        #[arg(long, value_name = "MS|measured", default_value = "measured", value_parser = parse_latency)]
-        virtual_latency_ms: LatencyArg,
-    },
+    Run(SimRunArgs),
     /// Build a run's report from its truth and recorded events.
     Report {
         /// The run's scenario file.
@@ -314,38 +266,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             action,
             person,
         } => send(&robot, connect, action.to_wire(person)).await,
-        Action::Run {
-            scenario,
-            config,
-            robot_id,
-            connect,
-            listen,
-            truth,
-            lock_step,
-            frame_rate_hz,
-            extra_pause_ms,
-            corrupt_frames,
-            serial_noise,
-            follow,
-            virtual_latency_ms,
-        } => {
-            sim_run(SimRunArgs {
-                scenario,
-                config,
-                robot_id,
-                connect,
-                listen,
-                truth,
-                lock_step,
-                frame_rate_hz,
-                extra_pause_ms,
-                corrupt_frames,
-                serial_noise,
-                follow,
-                virtual_latency_ms,
-            })
-            .await
-        }
+        Action::Run(args) => sim_run(args).await,
         Action::Report {
             scenario,
             truth,
@@ -614,21 +535,55 @@ async fn send(robot: &str, connect: Vec<String>, action: CommandAction) -> anyho
     Ok(())
 }
 
-/// The options of `scene run`.
-#[derive(Debug)]
-struct SimRunArgs {
+/// The options of `sf-sim run`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimRunArgs {
+    /// Scenario file.
+    #[arg(long)]
     scenario: PathBuf,
+    /// Agent config (TOML); defaults apply to every key it leaves out.
+    #[arg(short = 'c', long)]
     config: Option<PathBuf>,
+    /// Robot id (overrides `robot_id`).
+    #[arg(long)]
     robot_id: Option<String>,
+    /// Endpoint to connect to (repeatable).
+    #[arg(short = 'e', long = "connect")]
     connect: Vec<String>,
+    /// Endpoint to listen on (repeatable).
+    #[arg(short = 'l', long = "listen")]
     listen: Vec<String>,
+    /// Where to write the truth of every frame (JSON lines).
+    #[arg(long)]
     truth: PathBuf,
+    /// Each frame waits for the previous frame's estimate (at most this
+    /// many seconds of wall time) on a virtual clock that stands still
+    /// while it waits, instead of running on the wall clock.
+    #[arg(long, value_name = "TIMEOUT_S")]
     lock_step: Option<f64>,
+    /// Camera rate instead of the scenario's (lock-step runs take one
+    /// server answer per frame, so fewer frames make shorter runs).
+    #[arg(long)]
     frame_rate_hz: Option<f64>,
+    /// Lock-step: wall time added to every frame's pause (a slower
+    /// machine; the run must come out the same).
+    #[arg(long, default_value_t = 0, value_name = "MS")]
     extra_pause_ms: u64,
+    /// Damage the published frames numbered FIRST..END (from 0, END
+    /// excluded): alternately wiped JPEG headers and cut messages.
+    #[arg(long, value_name = "FIRST..END", value_parser = parse_frame_range)]
     corrupt_frames: Option<std::ops::Range<u64>>,
+    /// Corrupt each serial byte (both ways) with probability PROB while
+    /// scenario time is in START_S..END_S.
+    #[arg(long, value_name = "START_S..END_S@PROB", value_parser = parse_serial_noise)]
     serial_noise: Option<SerialNoise>,
+    /// Follow once the perception server answers with a template loaded.
+    #[arg(long)]
     follow: bool,
+    /// Lock-step: virtual perception latency, `measured` (the server's
+    /// newest per-pair time, `TargetEstimate.timings.total_ms`) or a
+    /// fixed number of milliseconds (0: none).
+    #[arg(long, value_name = "MS|measured", default_value = "measured", value_parser = parse_latency)]
     virtual_latency_ms: LatencyArg,
 }
 

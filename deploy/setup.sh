@@ -272,25 +272,9 @@ else
     say "WARNING: could not install the optional zenoh taps (see $LOGS/pip-taps.log); continuing"
 fi
 
-# --- 7. Optional (SF_REST_ROUTER=1): a zenoh router with the REST plugin ----------------
-# tools/rest-router (outside the workspace: it needs zenoh's plugin features)
-# for the REST tap and tests/tests/rest_tap.rs, which skips without it.
-# A cold build compiles a second zenoh: ~10 CPU-minutes (docs/taps.md).
-step rest-router
-REST_ROUTER="$ROOT/tools/rest-router/target/release/sf-rest-router"
-if [[ ${SF_REST_ROUTER:-0} != 1 ]]; then
-    if [[ -x $REST_ROUTER ]]; then
-        step_done "SF_REST_ROUTER not set; the built tools/rest-router stays as it is"
-    else
-        step_done "SF_REST_ROUTER not set, not building tools/rest-router (the REST tap test will SKIP)"
-    fi
-else
-    say "building tools/rest-router (cargo build --release; log $LOGS/rest-router-build.log)"
-    logged "$LOGS/rest-router-build.log" cargo build --release --locked \
-        --manifest-path "$ROOT/tools/rest-router/Cargo.toml"
-    [[ -x $REST_ROUTER ]] || fail "cargo build did not produce $REST_ROUTER"
-    step_done "built $REST_ROUTER (cargo skips it when nothing changed)"
-fi
+# The REST router (tools/rest-router, for the REST tap and tests/tests/rest_tap.rs)
+# is a workspace member: `cargo build --workspace --bins` (deploy/test.sh's
+# build stage) builds it with the rest, sharing one zenoh build.
 
 STEP=done
 say "everything is in place ($((SECONDS - SETUP_T0)) s in all)"

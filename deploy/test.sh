@@ -22,9 +22,6 @@ stage() {
     echo "test: <== $STAGE ok ($((SECONDS - t)) s)"
 }
 
-# Every test runs, so setup also builds the REST router that
-# tests/tests/rest_tap.rs needs (~10 CPU-minutes cold, seconds after).
-export SF_REST_ROUTER=${SF_REST_ROUTER:-1}
 # A test whose input (model, image, tool) is missing fails instead of passing
 # with a SKIP line (docs/setup.md); SF_REQUIRE_INPUTS=0 opts out.
 export SF_REQUIRE_INPUTS=${SF_REQUIRE_INPUTS:-1}
@@ -39,7 +36,7 @@ fi
 stage fmt cargo fmt --all -- --check
 stage clippy cargo clippy --workspace --all-targets -- -D warnings
 # End-to-end tests spawn the real binaries of other packages, which
-# `cargo test` alone does not build.
+# `cargo test` alone does not build (the REST router, tools/rest-router, too).
 stage build cargo build --workspace --bins
 stage test cargo test --workspace
 

@@ -6,10 +6,9 @@
 //!
 //! The router is `tools/rest-router` (zenoh 1.10.2 with the plugin linked
 //! in statically; zenohd 1.10.2 itself only loads it as a shared library built
-//! by the same rustc). It is built outside the workspace, by
-//! `SF_REST_ROUTER=1 bash deploy/setup.sh` or
-//! `cargo build --release --manifest-path tools/rest-router/Cargo.toml`;
-//! without it the test prints SKIP. `SF_REST_ROUTER_BIN` names another binary.
+//! by the same rustc), a workspace member that `cargo build --workspace --bins`
+//! builds; without it the test fails in CI and prints SKIP for a developer who
+//! opts out. `SF_REST_ROUTER_BIN` names another binary.
 //!
 //! Each JSON mirror must arrive as JSON (`"encoding":"application/json"`,
 //! `value` the message's JSON view, frames as sizes), each binary stream as
@@ -47,13 +46,11 @@ const MAGIC_BASE64_PREFIX: &str = "U0ZMV";
 fn rest_router() -> Option<PathBuf> {
     let path = std::env::var_os("SF_REST_ROUTER_BIN")
         .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            workspace_root().join("tools/rest-router/target/release/sf-rest-router")
-        });
+        .unwrap_or_else(|| e2e_tests::workspace_binary("sf-rest-router"));
     e2e_tests::require_file(
         "rest_tap",
         path,
-        "SF_REST_ROUTER=1 bash deploy/setup.sh, or cargo build --release --manifest-path tools/rest-router/Cargo.toml",
+        "cargo build --workspace --bins (deploy/test.sh does), or cargo build -p sf-rest-router",
     )
 }
 

@@ -18,5 +18,7 @@ pub mod runner;
 
 pub use clock::{PauseLedger, SimClock};
 pub use pty::{open_pty, PtyMaster};
-pub use robot::{Faults, SimConfig, SimLinkState, SimPose, SimRobot, SimSnapshot};
+pub use robot::{
+    Faults, OdometryErrors, SimConfig, SimLinkState, SimPose, SimRobot, SimSnapshot, SonarScene,
+};
 pub use runner::{PtySim, SimHandle, SimRunner};

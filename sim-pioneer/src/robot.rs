@@ -36,8 +36,12 @@ pub struct SimConfig {
     pub rot_decel_deg_per_s2: u16,
     /// Battery, decivolts.
     pub battery_dv: u8,
-    /// Range every sonar disc reports, mm (the sim has no world model).
+    /// Range every sonar disc reports without a [`SonarScene`], and the
+    /// range of a disc that hears no echo in one, mm.
     pub sonar_range_mm: u16,
+    /// How the odometry and the true motion differ (perfect by default; the
+    /// closed-loop simulation uses [`OdometryErrors::pioneer_3at`]).
+    pub odometry: OdometryErrors,
     /// Seed of the fault-injection random stream.
     pub seed: u64,
     /// Deceleration of a robot whose motors are unpowered (ENABLE 0, the
@@ -68,10 +72,155 @@ impl Default for SimConfig {
             rot_decel_deg_per_s2: 100,
             battery_dv: 130,
             sonar_range_mm: 5000,
+            odometry: OdometryErrors::perfect(),
             seed: 0x5EED_F011_0A11,
             coast_decel_mm_per_s2: 500,
             coast_decel_deg_per_s2: 150,
         }
+    }
+}
+
+/// A skid-steer robot's odometry errors: the wheels (and so the encoders,
+/// the odometry and the SIP's wheel speeds) do what the controller asks,
+/// the body does not quite.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryErrors {
+    /// Yaw slip per rad/s of turn rate: the body turns `1 - k·|ω|` of the
+    /// turn the wheels make (4-wheel skid steering scrubs its wheels
+    /// sideways in every turn, more the faster it turns).
+    pub slip_per_rad_per_s: f64,
+    /// Largest slip fraction.
+    pub max_slip: f64,
+    /// Heading drift of the odometry per metre driven, degrees (unequal
+    /// wheel diameters, tyre pressure); its sign comes from `seed`.
+    pub heading_drift_deg_per_m: f64,
+    /// Random walk of the odometry heading, degrees per square root of a
+    /// metre driven.
+    pub heading_noise_deg_per_sqrt_m: f64,
+    /// Seed of the drift sign and the random walk (same seed, same run).
+    pub seed: u64,
+}
+
+impl OdometryErrors {
+    /// Odometry exactly the true motion (the protocol tests).
+    pub fn perfect() -> Self {
+        Self {
+            slip_per_rad_per_s: 0.0,
+            max_slip: 0.0,
+            heading_drift_deg_per_m: 0.0,
+            heading_noise_deg_per_sqrt_m: 0.0,
+            seed: 1,
+        }
+    }
+
+    /// The simulation's Pioneer 3-AT: 15 % of yaw lost per rad/s of turn
+    /// rate (at most 40 %), 0.5 degree of heading drift per metre and a
+    /// 0.3 degree/sqrt(m) random walk. A modelling choice of plausible
+    /// size for a skid-steer base, not a measurement of a P3-AT.
+    pub fn pioneer_3at(seed: u64) -> Self {
+        Self {
+            slip_per_rad_per_s: 0.15,
+            max_slip: 0.4,
+            heading_drift_deg_per_m: 0.5,
+            heading_noise_deg_per_sqrt_m: 0.3,
+            seed,
+        }
+    }
+
+    /// The body's yaw rate when the wheels turn at `wheel_rad_per_s`.
+    pub fn true_turn_rate(&self, wheel_rad_per_s: f64) -> f64 {
+        let slip = (self.slip_per_rad_per_s * wheel_rad_per_s.abs()).clamp(0.0, self.max_slip);
+        wheel_rad_per_s * (1.0 - slip)
+    }
+}
+
+/// What the sonar can hear, world frame (the frame of the true pose),
+/// metres: the simulation passes the walls and the people it knows of.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SonarScene {
+    /// Wall segments, end to end.
+    pub walls: Vec<[(f64, f64); 2]>,
+    /// People's floor positions (centres).
+    pub people: Vec<(f64, f64)>,
+    /// A person's radius as the sonar sees them.
+    pub person_radius_m: f64,
+}
+
+/// The P3-AT's 16 sonar discs: position on the robot (x forward, y left,
+/// mm) and facing (degrees, positive left), as in ARIA's p3at parameters.
+pub const P3AT_SONAR: [(f64, f64, f64); 16] = [
+    (147.0, 136.0, 90.0),
+    (193.0, 119.0, 50.0),
+    (227.0, 79.0, 30.0),
+    (245.0, 27.0, 10.0),
+    (245.0, -27.0, -10.0),
+    (227.0, -79.0, -30.0),
+    (193.0, -119.0, -50.0),
+    (147.0, -136.0, -90.0),
+    (-144.0, -136.0, -90.0),
+    (-189.0, -119.0, -130.0),
+    (-223.0, -79.0, -150.0),
+    (-241.0, -27.0, -170.0),
+    (-241.0, 27.0, 170.0),
+    (-223.0, 79.0, 150.0),
+    (-189.0, 119.0, 130.0),
+    (-144.0, 136.0, 90.0),
+];
+
+/// Half the opening of a sonar disc's beam, degrees.
+pub const SONAR_HALF_BEAM_DEG: f64 = 12.5;
+
+impl SonarScene {
+    /// Range heard by disc `index` of a robot at `pose`, metres: the
+    /// nearest echo inside the beam, `None` when nothing is within
+    /// `max_m` (or the index is not a disc).
+    pub fn range_m(&self, pose: &SimPose, index: usize, max_m: f64) -> Option<f64> {
+        let (sx, sy, facing_deg) = *P3AT_SONAR.get(index)?;
+        let (sin, cos) = pose.theta_rad.sin_cos();
+        let (sx, sy) = (sx / 1000.0, sy / 1000.0);
+        let origin = (
+            pose.x_m + sx * cos - sy * sin,
+            pose.y_m + sx * sin + sy * cos,
+        );
+        let rays = 9;
+        (0..rays)
+            .filter_map(|i| {
+                let offset =
+                    -SONAR_HALF_BEAM_DEG + 2.0 * SONAR_HALF_BEAM_DEG * i as f64 / (rays - 1) as f64;
+                let heading = pose.theta_rad + (facing_deg + offset).to_radians();
+                self.ray_m(origin, (heading.cos(), heading.sin()))
+            })
+            .filter(|r| *r <= max_m)
+            .min_by(f64::total_cmp)
+    }
+
+    /// Distance along the ray `origin + t·dir` (unit `dir`) to the nearest
+    /// wall or person.
+    fn ray_m(&self, origin: (f64, f64), dir: (f64, f64)) -> Option<f64> {
+        let walls = self.walls.iter().filter_map(|[a, b]| {
+            let e = (b.0 - a.0, b.1 - a.1);
+            let denom = dir.0 * e.1 - dir.1 * e.0;
+            if denom.abs() < 1e-12 {
+                return None;
+            }
+            let w = (a.0 - origin.0, a.1 - origin.1);
+            let t = (w.0 * e.1 - w.1 * e.0) / denom;
+            let u = (w.0 * dir.1 - w.1 * dir.0) / denom;
+            (t >= 0.0 && (0.0..=1.0).contains(&u)).then_some(t)
+        });
+        let r = self.person_radius_m;
+        let people = self.people.iter().filter_map(|&(px, py)| {
+            let w = (px - origin.0, py - origin.1);
+            let along = w.0 * dir.0 + w.1 * dir.1;
+            let off2 = w.0 * w.0 + w.1 * w.1 - along * along;
+            if off2 > r * r {
+                return None;
+            }
+            let t = along - (r * r - off2).sqrt();
+            // Inside a person: the echo is immediate.
+            (along >= 0.0 || t >= 0.0).then_some(t.max(0.0))
+        });
+        walls.chain(people).min_by(f64::total_cmp)
     }
 }
 
@@ -199,6 +348,13 @@ impl Rng {
     fn nonzero_mask(&mut self) -> u8 {
         (self.next_u64() % 255) as u8 + 1
     }
+    fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Roughly standard normal (sum of 12 uniforms).
+    fn gaussian(&mut self) -> f64 {
+        (0..12).map(|_| self.uniform()).sum::<f64>() - 6.0
+    }
 }
 
 /// The simulated robot.
@@ -220,6 +376,11 @@ pub struct SimRobot {
     next_sonar: u8,
     true_pose: SimPose,
     odom: SimPose,
+    /// Odometry heading drift, rad per metre, its sign from the seed.
+    drift_rad_per_m: f64,
+    /// The random walk's own stream (the fault stream stays as it was).
+    odom_rng: Rng,
+    sonar_scene: Option<SonarScene>,
     v_mm_s: f64,
     w_deg_s: f64,
     set_v: f64,
@@ -250,6 +411,13 @@ impl SimRobot {
         let conv = ConvFactors::for_subclass(&cfg.identity.subclass)
             .unwrap_or_else(|| ConvFactors::with_dist(1.0));
         let rng = Rng(cfg.seed | 1);
+        let mut odom_rng = Rng(cfg.odometry.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+        let drift_sign = if odom_rng.next_u64() & 1 == 0 {
+            1.0
+        } else {
+            -1.0
+        };
+        let drift_rad_per_m = drift_sign * cfg.odometry.heading_drift_deg_per_m.to_radians();
         let mut robot = Self {
             conv,
             faults: Faults::default(),
@@ -265,6 +433,9 @@ impl SimRobot {
             next_sonar: 0,
             true_pose: SimPose::default(),
             odom: SimPose::default(),
+            drift_rad_per_m,
+            odom_rng,
+            sonar_scene: None,
             v_mm_s: 0.0,
             w_deg_s: 0.0,
             set_v: 0.0,
@@ -343,6 +514,12 @@ impl SimRobot {
     pub fn set_true_pose(&mut self, pose: SimPose) {
         self.true_pose = pose;
         self.refresh_snapshot();
+    }
+
+    /// What the sonar hears from now on (`None`: every disc reports
+    /// `sonar_range_mm`, the old behaviour).
+    pub fn set_sonar_scene(&mut self, scene: Option<SonarScene>) {
+        self.sonar_scene = scene;
     }
 
     /// Restarts the peak-speed record.
@@ -676,10 +853,20 @@ impl SimRobot {
         if was_moving && self.v_mm_s == 0.0 && self.w_deg_s == 0.0 {
             self.snap.last_stop_at = Some(self.now);
         }
+        // The wheels run at v, w (the encoders count that); the body slips.
         let v = self.v_mm_s / 1000.0;
         let w = self.w_deg_s.to_radians();
-        self.true_pose.advance(v, w, dt);
-        self.odom.advance(v, w, dt);
+        self.true_pose
+            .advance(v, self.cfg.odometry.true_turn_rate(w), dt);
+        let driven_m = v.abs() * dt;
+        let noise = self.cfg.odometry.heading_noise_deg_per_sqrt_m;
+        let walk_rad = if noise > 0.0 && driven_m > 0.0 {
+            noise.to_radians() * driven_m.sqrt() * self.odom_rng.gaussian()
+        } else {
+            0.0
+        };
+        let odom_w = w + (self.drift_rad_per_m * driven_m + walk_rad) / dt;
+        self.odom.advance(v, odom_w, dt);
         self.snap.peak_speed_mm_per_s = self.snap.peak_speed_mm_per_s.max(self.v_mm_s.abs());
         self.snap.peak_turn_deg_per_s = self.snap.peak_turn_deg_per_s.max(self.w_deg_s.abs());
     }
@@ -705,9 +892,20 @@ impl SimRobot {
         if self.sonar_on {
             // Four new readings per SIP: a 40 ms sonar cycle against a 100 ms SIP.
             for _ in 0..4 {
+                let max_mm = self.cfg.sonar_range_mm;
+                let range_raw = match &self.sonar_scene {
+                    Some(scene) => scene
+                        .range_m(
+                            &self.true_pose,
+                            usize::from(self.next_sonar),
+                            f64::from(max_mm) / 1000.0,
+                        )
+                        .map_or(max_mm, |m| (m * 1000.0).round() as u16),
+                    None => max_mm,
+                };
                 sonar.push(SonarReading {
                     index: self.next_sonar,
-                    range_raw: self.cfg.sonar_range_mm,
+                    range_raw,
                 });
                 self.next_sonar = (self.next_sonar + 1) % 16;
             }
@@ -1091,5 +1289,172 @@ mod tests {
         robot.faults.silent = true;
         robot.advance(ms(2000));
         assert!(robot.take_output().is_empty());
+    }
+
+    /// Drives `robot` (connected, motors on) at `mm_per_s` and `deg_per_s`
+    /// for `s` seconds, refreshing the setpoints every 200 ms.
+    fn drive(robot: &mut SimRobot, t: &mut Duration, mm_per_s: i16, deg_per_s: i16, s: u64) {
+        for _ in 0..s * 5 {
+            robot.receive(*t, &Command::Vel(mm_per_s).to_frame());
+            robot.receive(*t, &Command::Rvel(deg_per_s).to_frame());
+            *t += ms(200);
+            robot.advance(*t);
+            robot.take_output();
+        }
+    }
+
+    fn enabled(cfg: SimConfig) -> (SimRobot, Duration) {
+        let mut robot = SimRobot::new(cfg);
+        let mut t = Duration::ZERO;
+        connect(&mut robot, &mut t);
+        robot.receive(t, &Command::Enable(true).to_frame());
+        (robot, t)
+    }
+
+    fn heading_change(from: SimPose, to: SimPose) -> f64 {
+        normalize_angle(to.theta_rad - from.theta_rad)
+    }
+
+    #[test]
+    fn a_turn_slips_in_proportion_to_its_rate_and_the_odometry_does_not_know() {
+        let slipping = SimConfig {
+            odometry: OdometryErrors {
+                heading_drift_deg_per_m: 0.0,
+                heading_noise_deg_per_sqrt_m: 0.0,
+                ..OdometryErrors::pioneer_3at(7)
+            },
+            ..SimConfig::default()
+        };
+        for (deg_per_s, cfg) in [
+            (20, slipping.clone()),
+            (40, slipping.clone()),
+            (40, SimConfig::default()),
+        ] {
+            let (mut robot, mut t) = enabled(cfg.clone());
+            let before = robot.snapshot();
+            drive(&mut robot, &mut t, 200, deg_per_s, 3);
+            let after = robot.snapshot();
+            let odom = heading_change(before.odom_pose, after.odom_pose);
+            let truth = heading_change(before.true_pose, after.true_pose);
+            assert!(odom > 0.5, "{odom}");
+            let lost = 1.0 - truth / odom;
+            // Most of the run at the set rate (the ramp turns slower and
+            // slips less): close to k * omega.
+            let expected = cfg.odometry.slip_per_rad_per_s * f64::from(deg_per_s).to_radians();
+            if cfg.odometry.slip_per_rad_per_s == 0.0 {
+                assert!(lost.abs() < 1e-9, "perfect odometry lost {lost}");
+            } else {
+                assert!(
+                    lost > 0.7 * expected && lost <= expected + 1e-9,
+                    "{deg_per_s} deg/s: lost {lost}, expected about {expected}"
+                );
+            }
+        }
+        // Twice the rate, twice the slip (below the cap).
+        let model = OdometryErrors::pioneer_3at(1);
+        let slip = |w: f64| 1.0 - model.true_turn_rate(w) / w;
+        assert!((slip(0.8) - 2.0 * slip(0.4)).abs() < 1e-12);
+        assert!((slip(-0.8) - slip(0.8)).abs() < 1e-12);
+        assert!((slip(10.0) - model.max_slip).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_odometry_heading_drifts_on_a_straight_run_as_its_seed_says() {
+        let straight = |seed: u64| {
+            let (mut robot, mut t) = enabled(SimConfig {
+                odometry: OdometryErrors::pioneer_3at(seed),
+                ..SimConfig::default()
+            });
+            drive(&mut robot, &mut t, 500, 0, 10);
+            robot.snapshot()
+        };
+        let a = straight(3);
+        // The body drove straight: the true heading did not move.
+        assert_eq!(a.true_pose.theta_rad, 0.0);
+        assert!(a.true_pose.x_m > 4.5, "{:?}", a.true_pose);
+        // The odometry's heading drifted: 0.5 deg/m over ~4.7 m, plus a
+        // 0.3 deg/sqrt(m) walk.
+        let drift_deg = a.odom_pose.theta_rad.to_degrees();
+        assert!(
+            (0.3..6.0).contains(&drift_deg.abs()),
+            "drift {drift_deg} deg"
+        );
+        // Seeded: the same seed drifts the same, others differently.
+        assert_eq!(straight(3).odom_pose, a.odom_pose);
+        let others: Vec<f64> = (10..14).map(|s| straight(s).odom_pose.theta_rad).collect();
+        assert!(others.iter().all(|&th| th != a.odom_pose.theta_rad));
+        assert!(
+            others
+                .iter()
+                .any(|&th| th.signum() != a.odom_pose.theta_rad.signum()),
+            "{others:?}"
+        );
+    }
+
+    #[test]
+    fn sonar_discs_hear_the_nearest_person_or_wall_in_their_beam() {
+        let scene = SonarScene {
+            // A wall 3 m behind the robot, across its whole width.
+            walls: vec![[(-3.0, -5.0), (-3.0, 5.0)]],
+            // A person 2 m straight ahead.
+            people: vec![(2.0, 0.0)],
+            person_radius_m: 0.2,
+        };
+        let pose = SimPose::default();
+        // Discs 3 and 4 face +-10 degrees from (245, +-27) mm: the person's
+        // near side is 2 - 0.2 - 0.245 m away.
+        for disc in [3, 4] {
+            let r = scene.range_m(&pose, disc, 5.0).expect("echo");
+            assert!((r - 1.555).abs() < 0.02, "disc {disc}: {r}");
+        }
+        // Rear discs 11 and 12 (+-170 degrees, 241 mm back) hear the wall.
+        for disc in [11, 12] {
+            let r = scene.range_m(&pose, disc, 5.0).expect("echo");
+            assert!((r - 2.76).abs() < 0.05, "disc {disc}: {r}");
+        }
+        // The side discs hear nothing within 5 m.
+        assert_eq!(scene.range_m(&pose, 0, 5.0), None);
+        assert_eq!(scene.range_m(&pose, 7, 5.0), None);
+        assert_eq!(scene.range_m(&pose, 99, 5.0), None);
+        // Turned to face the wall, the front discs hear it instead.
+        let turned = SimPose {
+            theta_rad: std::f64::consts::PI,
+            ..pose
+        };
+        let r = scene.range_m(&turned, 3, 5.0).expect("echo");
+        assert!((r - 2.755).abs() < 0.05, "{r}");
+
+        // Through the protocol: the SIPs carry these ranges, in mm.
+        let (mut robot, mut t) = enabled(SimConfig::default());
+        robot.set_sonar_scene(Some(scene));
+        let mut d = Decoder::new();
+        let mut ranges = [None; 16];
+        for _ in 0..10 {
+            t += ms(100);
+            robot.advance(t);
+            d.push(&robot.take_output());
+            while let Some(p) = d.next_packet() {
+                if let Ok(sip) = Sip::parse(&p) {
+                    for reading in sip.sonar {
+                        ranges[usize::from(reading.index)] = Some(reading.range_raw);
+                    }
+                }
+            }
+        }
+        let front = ranges[3].expect("disc 3 reported");
+        assert!((1535..=1575).contains(&front), "{front} mm");
+        assert_eq!(ranges[0], Some(5000));
+        let rear = ranges[11].expect("disc 11 reported");
+        assert!((2710..=2810).contains(&rear), "{rear} mm");
+        // Without a scene: the configured constant, as before.
+        robot.set_sonar_scene(None);
+        t += ms(500);
+        robot.advance(t);
+        d.push(&robot.take_output());
+        while let Some(p) = d.next_packet() {
+            if let Ok(sip) = Sip::parse(&p) {
+                assert!(sip.sonar.iter().all(|r| r.range_raw == 5000));
+            }
+        }
     }
 }

@@ -9,6 +9,7 @@
 //! except the final image encoding.
 
 pub mod build;
+pub mod motion;
 pub mod plot;
 
 use serde::{Deserialize, Serialize};

@@ -53,7 +53,25 @@ pub struct Scenario {
     /// Lighting keyframes; gain and gamma are interpolated between them.
     #[serde(default, rename = "lighting")]
     pub lighting: Vec<LightingKey>,
+    /// Walls the robot's sonar hears (floor segments; the cameras see the
+    /// `[background]`, not these). None: the sonar hears only the people.
+    #[serde(default, rename = "wall")]
+    pub walls: Vec<Wall>,
 }
+
+/// A wall on the floor, from one end to the other, world frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Wall {
+    /// One end, `[x_m, y_m]`.
+    pub from: [f64; 2],
+    /// The other end.
+    pub to: [f64; 2],
+}
+
+/// A person's radius as a sonar sees them, metres (shoulders about 0.45 m
+/// wide).
+pub const PERSON_SONAR_RADIUS_M: f64 = 0.22;
 
 fn default_frame_rate_hz() -> f64 {
     10.0
@@ -217,6 +235,20 @@ impl Scenario {
             .find(|a| a.name == name)
             .cloned()
             .or_else(|| builtin_appearance(name))
+    }
+
+    /// What the simulated Pioneer's sonar hears at `t_s`: the walls and
+    /// every person where they are then (world frame).
+    pub fn sonar_scene(&self, t_s: f64) -> sf_sim_pioneer::SonarScene {
+        sf_sim_pioneer::SonarScene {
+            walls: self
+                .walls
+                .iter()
+                .map(|w| [(w.from[0], w.from[1]), (w.to[0], w.to[1])])
+                .collect(),
+            people: self.people.iter().map(|p| p.position_at(t_s)).collect(),
+            person_radius_m: PERSON_SONAR_RADIUS_M,
+        }
     }
 
     /// Time between frames, seconds.
@@ -384,6 +416,25 @@ impl Validate for Scenario {
             previous_t_s = key.t_s;
             check_range(&at, "gain", key.gain, 0.05, 4.0)?;
             check_range(&at, "gamma", key.gamma, 0.2, 5.0)?;
+        }
+        for (i, wall) in self.walls.iter().enumerate() {
+            let at = key_path(prefix, &format!("wall[{i}]"));
+            for (key, end) in [("from", wall.from), ("to", wall.to)] {
+                if end.iter().any(|v| !v.is_finite() || v.abs() > 1000.0) {
+                    return Err(out_of_range(
+                        key_path(&at, key),
+                        format!("{end:?}"),
+                        "expected finite coordinates within 1000 m",
+                    ));
+                }
+            }
+            if wall.from == wall.to {
+                return Err(out_of_range(
+                    key_path(&at, "to"),
+                    format!("{:?}", wall.to),
+                    "expected a wall with two different ends",
+                ));
+            }
         }
         Ok(())
     }
@@ -569,6 +620,42 @@ waypoints = [{ t_s = 0.0, x_m = 2.0, y_m = 0.0 }, { t_s = 4.0, x_m = 6.0, y_m = 
         let text = format!("{MINIMAL}\n[[lighting]]\nt_s = 1.0\ngain = 0.0\n");
         let err = error_of(&text);
         assert!(err.contains("lighting[0].gain"), "{err}");
+    }
+
+    #[test]
+    fn every_shipped_scenario_loads_and_walls_reach_the_sonar() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios");
+        let mut names = Vec::new();
+        for entry in std::fs::read_dir(&dir).expect("deploy/scenarios") {
+            let path = entry.expect("entry").path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let s = Scenario::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                names.push(s.name);
+            }
+        }
+        names.sort();
+        for new in ["close-stop", "group", "sharp-turn", "turn-back", "crossing"] {
+            assert!(names.iter().any(|n| n == new), "{new} missing: {names:?}");
+        }
+        // Old files (no walls) load with none; the sonar hears the people.
+        let s = minimal();
+        assert!(s.walls.is_empty());
+        let scene = s.sonar_scene(2.0);
+        assert_eq!(scene.people, vec![(4.0, 0.0)]);
+        assert!(scene.walls.is_empty());
+        let with_wall = Scenario::from_toml(
+            &format!("{MINIMAL}\n[[wall]]\nfrom = [-3.0, -5.0]\nto = [-3.0, 5.0]\n"),
+            "test",
+        )
+        .expect("a wall");
+        assert_eq!(
+            with_wall.sonar_scene(0.0).walls,
+            vec![[(-3.0, -5.0), (-3.0, 5.0)]]
+        );
+        let err = error_of(&format!(
+            "{MINIMAL}\n[[wall]]\nfrom = [1.0, 1.0]\nto = [1.0, 1.0]\n"
+        ));
+        assert!(err.contains("wall[0].to"), "{err}");
     }
 
     #[test]

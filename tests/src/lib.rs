@@ -186,13 +186,95 @@ pub async fn wait_for_tokens(
     within: Duration,
     log: impl Fn() -> String,
 ) {
-    let deadline = Instant::now() + within;
+    let deadline = sf_shared::monotonic_now() + within;
     while live_tokens(session, key).await < count {
         assert!(
-            Instant::now() < deadline,
+            sf_shared::monotonic_now() < deadline,
             "fewer than {count} liveliness tokens on {key} after {within:?}; the server's log:\n{}",
             log()
         );
         tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Plausible messages of every stream kind, for the tap tests that check a
+/// generic tool (zenoh-cli, the REST plugin) reads each one.
+pub mod tap_samples {
+    use sf_shared::wire::{
+        CameraSettings, ControllerState, Pose2D, RangeMethod, RobotStatus, StageTimings,
+        StereoFrame, StereoImages, TargetEstimate, TrackState, Twist2D,
+    };
+
+    /// A stereo frame whose "JPEGs" are a JPEG start marker followed by
+    /// filler, `left_bytes`/`right_bytes` long in all.
+    pub fn frame(
+        robot_id: &str,
+        sequence: u64,
+        left_bytes: usize,
+        right_bytes: usize,
+    ) -> StereoFrame {
+        let fake_jpeg = |fill: u8, bytes: usize| {
+            let mut jpeg = vec![0xFF, 0xD8, 0xFF, 0xE0];
+            jpeg.resize(bytes.max(jpeg.len()), fill);
+            jpeg
+        };
+        StereoFrame {
+            robot_id: robot_id.into(),
+            run_id: 1,
+            sequence,
+            left_capture_ns: 1_700_000_000_000_000_000 + sequence,
+            right_capture_ns: 1_700_000_000_000_400_000 + sequence,
+            camera: CameraSettings {
+                width_px: 640,
+                height_px: 480,
+                frame_rate_hz: 15.0,
+                jpeg_quality: 80,
+                exposure: None,
+            },
+            images: StereoImages::Pair {
+                left_jpeg: fake_jpeg(0x5A, left_bytes),
+                right_jpeg: fake_jpeg(0xA5, right_bytes),
+            },
+        }
+    }
+
+    /// A tracking estimate at 2.25 m, -0.125 rad.
+    pub fn estimate(robot_id: &str, sequence: u64) -> TargetEstimate {
+        TargetEstimate {
+            robot_id: robot_id.into(),
+            run_id: 1,
+            frame_sequence: sequence,
+            capture_ns: 1,
+            state: TrackState::Tracking,
+            range_m: 2.25,
+            bearing_rad: -0.125,
+            sigma_range_m: 0.05,
+            sigma_bearing_rad: 0.01,
+            similarity: 0.9,
+            ambiguous: false,
+            range_method: RangeMethod::Centre,
+            timings: StageTimings::default(),
+        }
+    }
+
+    /// A following robot's status.
+    pub fn status(robot_id: &str) -> RobotStatus {
+        RobotStatus {
+            robot_id: robot_id.into(),
+            run_id: 1,
+            stamp_ns: 1,
+            pose: Pose2D::default(),
+            velocity: Twist2D::default(),
+            commanded: Twist2D::default(),
+            battery_v: 12.5,
+            stall_left: false,
+            stall_right: false,
+            bumpers: 0,
+            motors_enabled: true,
+            hardware_estop: false,
+            link_up: true,
+            controller: ControllerState::Following,
+            stop_reason: None,
+        }
     }
 }

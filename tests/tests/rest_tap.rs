@@ -16,6 +16,10 @@
 //! magic), exactly as docs/taps.md says. The HTTP client is a few lines of
 //! HTTP/1.1 over a TCP socket, chunked transfer decoding included, so the test
 //! needs no curl.
+#![allow(
+    clippy::disallowed_methods,
+    reason = "test code measures wall time"
+)]
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read, Write};
@@ -25,15 +29,13 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use e2e_tests::{workspace_root, KillOnDrop};
+use e2e_tests::{tap_samples, KillOnDrop};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
 use sf_shared::publish::StreamPublisher;
 use sf_shared::wire::{
-    CameraSettings, Command as RobotCommand, CommandAction, ControllerState, Pose2D, RangeMethod,
-    RobotStatus, StageTimings, StereoFrame, StereoImages, TargetEstimate, Telemetry, TrackState,
-    Twist2D,
+    Command as RobotCommand, CommandAction, RobotStatus, StereoFrame, TargetEstimate, Telemetry,
 };
 
 const ROBOT: &str = "rest-r1";
@@ -190,65 +192,6 @@ fn subscribe_sse(http: &str, path: &str) -> mpsc::Receiver<Event> {
     rx
 }
 
-fn frame(sequence: u64) -> StereoFrame {
-    StereoFrame {
-        robot_id: ROBOT.into(),
-        run_id: 1,
-        sequence,
-        left_capture_ns: 1_700_000_000_000_000_000 + sequence,
-        right_capture_ns: 1_700_000_000_000_400_000 + sequence,
-        camera: CameraSettings {
-            width_px: 640,
-            height_px: 480,
-            frame_rate_hz: 15.0,
-            jpeg_quality: 80,
-            exposure: None,
-        },
-        images: StereoImages::Pair {
-            left_jpeg: [&[0xFF, 0xD8, 0xFF, 0xE0][..], &[0x5A; 2_996]].concat(),
-            right_jpeg: [&[0xFF, 0xD8, 0xFF, 0xE0][..], &[0xA5; 1_996]].concat(),
-        },
-    }
-}
-
-fn estimate(sequence: u64) -> TargetEstimate {
-    TargetEstimate {
-        robot_id: ROBOT.into(),
-        run_id: 1,
-        frame_sequence: sequence,
-        capture_ns: 1,
-        state: TrackState::Tracking,
-        range_m: 2.25,
-        bearing_rad: -0.125,
-        sigma_range_m: 0.05,
-        sigma_bearing_rad: 0.01,
-        similarity: 0.9,
-        ambiguous: false,
-        range_method: RangeMethod::Centre,
-        timings: StageTimings::default(),
-    }
-}
-
-fn status() -> RobotStatus {
-    RobotStatus {
-        robot_id: ROBOT.into(),
-        run_id: 1,
-        stamp_ns: 1,
-        pose: Pose2D::default(),
-        velocity: Twist2D::default(),
-        commanded: Twist2D::default(),
-        battery_v: 12.5,
-        stall_left: false,
-        stall_right: false,
-        bumpers: 0,
-        motors_enabled: true,
-        hardware_estop: false,
-        link_up: true,
-        controller: ControllerState::Following,
-        stop_reason: None,
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_rest_plugins_event_stream_carries_every_mirror_as_json() {
     let Some(binary) = rest_router() else { return };
@@ -323,9 +266,18 @@ async fn the_rest_plugins_event_stream_carries_every_mirror_as_json() {
         // The plugin subscribes once the request arrives; keep publishing
         // until every key has come through once.
         sequence += 1;
-        stereo.put(&frame(sequence)).await.expect("put frame");
-        target.put(&estimate(sequence)).await.expect("put target");
-        status_stream.put(&status()).await.expect("put status");
+        stereo
+            .put(&tap_samples::frame(ROBOT, sequence, 3_000, 2_000))
+            .await
+            .expect("put frame");
+        target
+            .put(&tap_samples::estimate(ROBOT, sequence))
+            .await
+            .expect("put target");
+        status_stream
+            .put(&tap_samples::status(ROBOT))
+            .await
+            .expect("put status");
         cmd.put(&RobotCommand {
             robot_id: ROBOT.into(),
             operator: "rest-test".into(),

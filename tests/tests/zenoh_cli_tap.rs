@@ -15,6 +15,10 @@
 //! sizes, never image bytes); the binary streams must not print at all (the
 //! JSON decoder refuses them), and every node's liveliness token must show as
 //! ALIVE, then DROPPED when the node goes.
+#![allow(
+    clippy::disallowed_methods,
+    reason = "test code measures wall time"
+)]
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -23,15 +27,13 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use e2e_tests::{workspace_root, KillOnDrop};
+use e2e_tests::{tap_samples, workspace_root, KillOnDrop};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
 use sf_shared::publish::{declare_alive, declare_server_alive, StreamPublisher};
 use sf_shared::wire::{
-    CameraSettings, Command as RobotCommand, CommandAction, ControllerState, Pose2D, RangeMethod,
-    RobotStatus, StageTimings, StereoFrame, StereoImages, TargetEstimate, Telemetry, TrackState,
-    Twist2D,
+    Command as RobotCommand, CommandAction, RobotStatus, StereoFrame, TargetEstimate, Telemetry,
 };
 
 const ROBOT: &str = "cli-r1";
@@ -81,65 +83,6 @@ fn spawn_cli(cli: &PathBuf, endpoint: &str, args: &[&str]) -> KillOnDrop {
             .spawn()
             .unwrap_or_else(|e| panic!("start {}: {e}", cli.display())),
     )
-}
-
-fn frame(sequence: u64) -> StereoFrame {
-    StereoFrame {
-        robot_id: ROBOT.into(),
-        run_id: 1,
-        sequence,
-        left_capture_ns: 1_700_000_000_000_000_000 + sequence,
-        right_capture_ns: 1_700_000_000_000_400_000 + sequence,
-        camera: CameraSettings {
-            width_px: 640,
-            height_px: 480,
-            frame_rate_hz: 15.0,
-            jpeg_quality: 80,
-            exposure: None,
-        },
-        images: StereoImages::Pair {
-            left_jpeg: [&[0xFF, 0xD8, 0xFF, 0xE0][..], &[0x5A; 29_996]].concat(),
-            right_jpeg: [&[0xFF, 0xD8, 0xFF, 0xE0][..], &[0xA5; 27_996]].concat(),
-        },
-    }
-}
-
-fn estimate(sequence: u64) -> TargetEstimate {
-    TargetEstimate {
-        robot_id: ROBOT.into(),
-        run_id: 1,
-        frame_sequence: sequence,
-        capture_ns: 1,
-        state: TrackState::Tracking,
-        range_m: 2.25,
-        bearing_rad: -0.125,
-        sigma_range_m: 0.05,
-        sigma_bearing_rad: 0.01,
-        similarity: 0.9,
-        ambiguous: false,
-        range_method: RangeMethod::Centre,
-        timings: StageTimings::default(),
-    }
-}
-
-fn status() -> RobotStatus {
-    RobotStatus {
-        robot_id: ROBOT.into(),
-        run_id: 1,
-        stamp_ns: 1,
-        pose: Pose2D::default(),
-        velocity: Twist2D::default(),
-        commanded: Twist2D::default(),
-        battery_v: 12.5,
-        stall_left: false,
-        stall_right: false,
-        bumpers: 0,
-        motors_enabled: true,
-        hardware_estop: false,
-        link_up: true,
-        controller: ControllerState::Following,
-        stop_reason: None,
-    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -206,9 +149,18 @@ async fn zenoh_cli_json_decoder_reads_every_stream_through_its_json_mirror() {
         // The CLI subscribes a moment after it starts; keep publishing until
         // every mirror has been printed once.
         sequence += 1;
-        stereo.put(&frame(sequence)).await.expect("put frame");
-        target.put(&estimate(sequence)).await.expect("put target");
-        status_stream.put(&status()).await.expect("put status");
+        stereo
+            .put(&tap_samples::frame(ROBOT, sequence, 30_000, 28_000))
+            .await
+            .expect("put frame");
+        target
+            .put(&tap_samples::estimate(ROBOT, sequence))
+            .await
+            .expect("put target");
+        status_stream
+            .put(&tap_samples::status(ROBOT))
+            .await
+            .expect("put status");
         cmd.put(&RobotCommand {
             robot_id: ROBOT.into(),
             operator: "cli-test".into(),

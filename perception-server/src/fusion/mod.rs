@@ -137,6 +137,15 @@ pub struct FusionConfig {
     pub method: FusionMethod,
     /// Largest row difference of a matched keypoint (rectified images), pixels.
     pub epipolar_tolerance_px: f64,
+    /// Refuse a pair whose matched keypoints mostly lie on different rows
+    /// ([`FusionError::RowsInconsistent`]). Off only for the paper's method
+    /// (`[server] method = "paper"`), which has no such check.
+    pub row_check: bool,
+    /// Move the right view's people to the left capture time by the
+    /// target's image velocity (`skew`), refusing a skew above
+    /// `max_skew_ms`. Off only for the paper's method, which takes the two
+    /// images as simultaneous.
+    pub skew_correction: bool,
     /// Nearest accepted range, metres.
     pub min_range_m: f64,
     /// Farthest accepted range, metres.
@@ -174,6 +183,8 @@ impl Default for FusionConfig {
         Self {
             method: FusionMethod::Keypoints,
             epipolar_tolerance_px: 6.0,
+            row_check: true,
+            skew_correction: true,
             min_range_m: 0.5,
             max_range_m: 10.0,
             keypoints: default_range_parts(),
@@ -427,10 +438,12 @@ fn region_centre(person: &Person, min_score: f32) -> Option<((f64, f64), usize)>
 
 /// Range and bearing of one left/right pair of people, or why not.
 ///
-/// Rows are checked on the matched keypoints of the configured parts for both
-/// methods (a region centre alone cannot tell a mismatched pair from a
-/// rectification error): when most of them violate the epipolar tolerance the
-/// pair is refused as [`FusionError::RowsInconsistent`].
+/// With `row_check` (the default), rows are checked on the matched keypoints
+/// of the configured parts for both methods (a region centre alone cannot
+/// tell a mismatched pair from a rectification error): when most of them
+/// violate the epipolar tolerance the pair is refused as
+/// [`FusionError::RowsInconsistent`]. Without it (the paper's method) every
+/// matched keypoint counts as an inlier.
 pub fn fuse_pair(
     rig: &PinholeRig,
     config: &FusionConfig,
@@ -438,9 +451,10 @@ pub fn fuse_pair(
     right: &Person,
 ) -> Result<StereoMeasurement, FusionError> {
     let matched = match_parts(left, right, &config.keypoints, config.min_keypoint_score);
-    let (inliers, rejected): (Vec<MatchedKeypoint>, Vec<MatchedKeypoint>) = matched
-        .iter()
-        .partition(|m| m.row_offset_px().abs() <= config.epipolar_tolerance_px);
+    let (inliers, rejected): (Vec<MatchedKeypoint>, Vec<MatchedKeypoint>) =
+        matched.iter().partition(|m| {
+            !config.row_check || m.row_offset_px().abs() <= config.epipolar_tolerance_px
+        });
     let row_samples: Vec<(f64, f64)> = matched.iter().map(|m| (m.row_offset_px(), 1.0)).collect();
     let row_offset_px = stats::weighted_median(&row_samples).unwrap_or(0.0);
     if rejected.len() > inliers.len() {

@@ -2,6 +2,7 @@
 //!
 //! ```toml
 //! [server]                  # this file's own section
+//! method = "ours"           # or "paper": the paper's pipeline end to end
 //! robots = ["p3at-1"]       # liveliness declared at start; others on first frame
 //! template_dir = "templates"  # <robot>.json read at start, written by enrolment
 //! [server.templates]        # per-robot template files (override template_dir)
@@ -15,6 +16,16 @@
 //! ```
 //!
 //! Relative paths are resolved against the config file's folder.
+//!
+//! `method = "paper"` ([`PipelineMethod::Paper`]) replaces, whatever the
+//! file says for them: `[ident]` by [`IdentConfig::paper`] (hue-only
+//! histogram of the region below the shoulders, threshold, best match),
+//! `[fusion] method` by `centre` with `row_check` and `skew_correction`
+//! off (no patch refinement: that is a keypoints step), `[track] filter`
+//! off (each pair's measurement published raw), and `fast_path` /
+//! `tracking_crops` off (both views whole on every pair). A template
+//! carries its own `[ident]`: enrol with `perception-server enroll --paper`
+//! (live enrolment uses the replaced `[ident]`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,15 +34,30 @@ use serde::{Deserialize, Serialize};
 use sf_shared::config::{check_range, key_path, ConfigError, RigConfig, Validate, ZenohSettings};
 use sf_shared::keys::validate_name;
 
-use crate::fusion::FusionConfig;
+use crate::fusion::{FusionConfig, FusionMethod};
 use crate::ident::IdentConfig;
 use crate::pose::pipeline::PoseConfig;
 use crate::track::TrackConfig;
+
+/// Which pipeline the server runs (`[server] method`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PipelineMethod {
+    /// This project's: the `[ident]`, `[fusion]` and `[track]` sections as
+    /// configured (their defaults are the measured best).
+    #[default]
+    Ours,
+    /// The paper's, exactly: see the module documentation.
+    Paper,
+}
 
 /// The `[server]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServerSection {
+    /// `ours` (default) or `paper`: the paper's pipeline end to end, for
+    /// comparison (module documentation).
+    pub method: PipelineMethod,
     /// Node name in telemetry and liveliness keys.
     pub node_name: String,
     /// Robots served from the start (liveliness declared, templates loaded);
@@ -83,6 +109,7 @@ pub struct ServerSection {
 impl Default for ServerSection {
     fn default() -> Self {
         Self {
+            method: PipelineMethod::Ours,
             node_name: "perception-server".into(),
             robots: Vec::new(),
             max_robots: 16,
@@ -163,12 +190,30 @@ impl Validate for ServerConfig {
 }
 
 impl ServerConfig {
-    /// Reads, validates and resolves relative paths against the file's folder.
+    /// Reads, validates, resolves relative paths against the file's folder
+    /// and applies `[server] method` ([`ServerConfig::with_method`]).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let mut config: Self = sf_shared::config::load_toml(path)?;
         let base = path.parent().unwrap_or(Path::new("."));
         config.resolve_paths(base);
-        Ok(config)
+        Ok(config.with_method())
+    }
+
+    /// The settings `[server] method` asks for: unchanged for `ours`; for
+    /// `paper` the sections it replaces (module documentation) set to the
+    /// paper's pipeline.
+    pub fn with_method(mut self) -> Self {
+        if self.server.method == PipelineMethod::Paper {
+            self.ident = IdentConfig::paper();
+            self.fusion.method = FusionMethod::Centre;
+            self.fusion.row_check = false;
+            self.fusion.skew_correction = false;
+            self.fusion.refine.enabled = false;
+            self.track.filter = false;
+            self.server.fast_path = false;
+            self.server.tracking_crops = false;
+        }
+        self
     }
 
     /// Makes every relative path in the file relative to `base`.
@@ -292,6 +337,43 @@ mod tests {
                 .unwrap_err()
                 .to_string();
         assert!(err.contains("method_x"), "{err}");
+    }
+
+    #[test]
+    fn the_paper_method_switches_every_stage_and_an_unknown_one_is_refused() {
+        let ours: ServerConfig =
+            sf_shared::config::from_toml_str("[server]\nmethod = \"ours\"\n", "test")
+                .expect("valid");
+        assert_eq!(ours.clone().with_method(), ServerConfig::default());
+        let paper: ServerConfig = sf_shared::config::from_toml_str(
+            "[server]\nmethod = \"paper\"\nfast_path = true\n[fusion]\nmethod = \"keypoints\"\n",
+            "test",
+        )
+        .expect("valid");
+        let paper = paper.with_method();
+        assert_eq!(paper.ident, IdentConfig::paper());
+        assert_eq!(paper.fusion.method, FusionMethod::Centre);
+        assert!(!paper.fusion.row_check && !paper.fusion.skew_correction);
+        assert!(!paper.fusion.refine.enabled);
+        assert!(!paper.track.filter);
+        assert!(!paper.server.fast_path && !paper.server.tracking_crops);
+        // Everything else keeps the file's values and defaults.
+        assert_eq!(
+            paper.fusion.min_range_m,
+            FusionConfig::default().min_range_m
+        );
+        assert_eq!(
+            paper.track.lost_after_s,
+            TrackConfig::default().lost_after_s
+        );
+
+        let err = sf_shared::config::from_toml_str::<ServerConfig>(
+            "[server]\nmethod = \"papre\"\n",
+            "test",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("papre") && err.contains("paper"), "{err}");
     }
 
     #[test]

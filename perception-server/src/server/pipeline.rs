@@ -26,7 +26,7 @@ use crate::fastpath::{
     plan_crop, plan_tracking, CropDetector, CropPlan, FastPathConfig, FastPathError,
 };
 use crate::fusion::refine::refine_right;
-use crate::fusion::skew::{correct_right_view, shifted, ImageMotion, SkewStats};
+use crate::fusion::skew::{correct_right_view, shifted, ImageMotion, SkewCorrection, SkewStats};
 use crate::fusion::{
     associate, fuse_pair, Association, Candidate, FusionConfig, FusionError, FusionMethod, View,
 };
@@ -626,7 +626,7 @@ impl<D: PoseDetector> Perception<D> {
                 sequence: frame.sequence,
             });
         };
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         // The headers' claims first: nothing is allocated for a size other
         // than the rig's (docs/transport.md).
         super::jpeg_guard::check_view(left_jpeg, View::Left, frame.sequence, &self.rig)?;
@@ -700,7 +700,7 @@ impl<D: PoseDetector> Perception<D> {
         robot.last_pass = Some(pass);
         let (left_identity, association) = (measured.left, measured.association);
 
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let observations = observations_of(&association, robot);
         let track = robot.tracker.update(capture_ns, &observations);
         timings.tracking_ms = ms_since(start);
@@ -758,7 +758,7 @@ impl<D: PoseDetector> Perception<D> {
     ) -> Result<Measured, FrameError> {
         let (left_detection, right_detection) = self.pose.detect_pair(left, right)?;
         add_pose_times(timings, &left_detection);
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let left_identity = identify_view(template, left, left_detection.people);
         let right_identity = identify_view(template, right, right_detection.people);
         timings.identify_ms += ms_since(start);
@@ -796,7 +796,7 @@ impl<D: PoseDetector> Perception<D> {
                 match detected {
                     Some(Ok((l, r))) => {
                         add_pose_times(timings, &l);
-                        let start = Instant::now();
+                        let start = sf_shared::monotonic_now();
                         let identities = (
                             identify_view(template, left, l.people),
                             identify_view(template, right, r.people),
@@ -830,7 +830,7 @@ impl<D: PoseDetector> Perception<D> {
         // Left at full frame; the right on the band of the target found there.
         let left_detection = self.pose.detect(left)?;
         add_pose_times(timings, &left_detection);
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let left_identity = identify_view(template, left, left_detection.people);
         timings.identify_ms += ms_since(start);
         let plan = left_identity
@@ -852,7 +852,7 @@ impl<D: PoseDetector> Perception<D> {
             None => (self.pose.detect(right)?, None),
         };
         add_pose_times(timings, &right_detection);
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let right_identity = identify_view(template, right, right_detection.people);
         timings.identify_ms += ms_since(start);
         let measured = self.fuse_identified(
@@ -910,15 +910,27 @@ impl<D: PoseDetector> Perception<D> {
         (skew_ns, velocity_px_per_s): (i64, Option<(f64, f64)>),
         timings: &mut StageTimings,
     ) -> Measured {
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let fusion = fusion_for(template, &self.fusion);
-        let association = correct_right_view(
-            &right_identity.people,
-            skew_ns,
-            velocity_px_per_s,
-            fusion.max_skew_ms,
-        )
-        .and_then(|(right_people, correction)| {
+        let corrected = if fusion.skew_correction {
+            correct_right_view(
+                &right_identity.people,
+                skew_ns,
+                velocity_px_per_s,
+                fusion.max_skew_ms,
+            )
+        } else {
+            // The paper's method: the two images taken as simultaneous.
+            Ok((
+                right_identity.people.clone(),
+                SkewCorrection {
+                    skew_ms: skew_ns as f64 * 1e-6,
+                    shift_u_px: 0.0,
+                    shift_v_px: 0.0,
+                },
+            ))
+        };
+        let association = corrected.and_then(|(right_people, correction)| {
             let association = fuse_views(
                 &self.rig,
                 &fusion,

@@ -3,6 +3,10 @@
 //! known ranges are drawn into both views (a shirt and trousers over the
 //! regions identification describes) and their projected keypoints are
 //! what the detector reports for those images.
+#![allow(
+    clippy::disallowed_methods,
+    reason = "test code measures wall time"
+)]
 
 use std::time::Instant;
 
@@ -12,6 +16,7 @@ use opencv::prelude::*;
 use sf_shared::geometry::PinholeRig;
 use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages, TrackState};
 
+use super::config::{PipelineMethod, ServerConfig};
 use super::detector::{Request, ScriptedDetector};
 use super::people::{swatch_rgb, ShownFrame, SHOWN_FRAMES};
 use super::pipeline::{
@@ -19,8 +24,8 @@ use super::pipeline::{
 };
 use crate::fastpath::FastPathConfig;
 use crate::fusion::synthetic::StandingPerson;
-use crate::fusion::{FusionConfig, View};
-use crate::ident::{self, IdentConfig, PartIndices, PersonChoice};
+use crate::fusion::View;
+use crate::ident::{self, DescriptorKind, PartIndices, PersonChoice};
 use crate::pose::Person;
 use crate::preview::encode_jpeg;
 use crate::track::TrackConfig;
@@ -112,9 +117,50 @@ fn frame(
     sequence: u64,
     bodies: &[Body],
 ) -> StereoFrame {
+    frame_with(rig, detector, sequence, bodies, &Right::same(bodies))
+}
+
+/// What the right camera sees, when it is not exactly the left's scene.
+struct Right<'a> {
+    /// The people where they are at the right camera's capture.
+    bodies: &'a [Body],
+    /// Rows added to every right-view keypoint (a rig out of rectification).
+    dy_px: f32,
+    /// Right minus left capture time.
+    skew_ns: u64,
+}
+
+impl<'a> Right<'a> {
+    fn same(bodies: &'a [Body]) -> Self {
+        Self {
+            bodies,
+            dy_px: 0.0,
+            skew_ns: 0,
+        }
+    }
+}
+
+/// [`frame`] with the right view's people from `right` (shifted rows, a
+/// later capture).
+fn frame_with(
+    rig: &PinholeRig,
+    detector: &mut ScriptedDetector,
+    sequence: u64,
+    bodies: &[Body],
+    right_view: &Right<'_>,
+) -> StereoFrame {
     let left: Vec<(Person, [f64; 3])> = bodies.iter().map(|b| (b.at.left(rig), b.shirt)).collect();
-    let mut right: Vec<(Person, [f64; 3])> =
-        bodies.iter().map(|b| (b.at.right(rig), b.shirt)).collect();
+    let mut right: Vec<(Person, [f64; 3])> = right_view
+        .bodies
+        .iter()
+        .map(|b| {
+            let mut person = b.at.right(rig);
+            for k in person.keypoints.iter_mut().flatten() {
+                k.y += right_view.dy_px;
+            }
+            (person, b.shirt)
+        })
+        .collect();
     right.reverse();
     let mut jpeg = |view: View, people: &[(Person, [f64; 3])]| {
         let bytes = encode_jpeg(&draw(rig, people), 95).expect("jpeg");
@@ -130,7 +176,7 @@ fn frame(
         run_id: 1,
         sequence,
         left_capture_ns,
-        right_capture_ns: left_capture_ns,
+        right_capture_ns: left_capture_ns + right_view.skew_ns,
         camera: CameraSettings {
             width_px: rig.width_px,
             height_px: rig.height_px,
@@ -147,6 +193,17 @@ fn frame(
 
 /// A robot whose template is the person in `shirt` of `bodies`.
 fn enrolled(rig: &PinholeRig, bodies: &[Body], shirt: [f64; 3]) -> RobotState {
+    enrolled_with(rig, bodies, shirt, &ServerConfig::default())
+}
+
+/// [`enrolled`] with `config`'s identification and tracker (as the server
+/// builds them after `[server] method`).
+fn enrolled_with(
+    rig: &PinholeRig,
+    bodies: &[Body],
+    shirt: [f64; 3],
+    config: &ServerConfig,
+) -> RobotState {
     let people: Vec<(Person, [f64; 3])> =
         bodies.iter().map(|b| (b.at.left(rig), b.shirt)).collect();
     let index = bodies
@@ -162,23 +219,38 @@ fn enrolled(rig: &PinholeRig, bodies: &[Body], shirt: [f64; 3]) -> RobotState {
         &plain,
         &PartIndices::coco18(),
         PersonChoice::Index(index),
-        &IdentConfig::default(),
+        &config.ident,
         "pipeline test",
     )
     .expect("enrol");
-    let mut robot = RobotState::new("r1", None, &TrackConfig::default());
+    let mut robot = RobotState::new("r1", None, &config.track);
     robot.set_template(enrolment.template);
     robot
 }
 
 fn perception(detector: ScriptedDetector) -> Perception<ScriptedDetector> {
+    perception_with(detector, &ServerConfig::default())
+}
+
+/// The pipeline `config` asks for (fusion and identification).
+fn perception_with(
+    detector: ScriptedDetector,
+    config: &ServerConfig,
+) -> Perception<ScriptedDetector> {
     Perception::with_detector(
         detector,
         PinholeRig::paper(),
         None,
-        FusionConfig::default(),
-        IdentConfig::default(),
+        config.fusion.clone(),
+        config.ident.clone(),
     )
+}
+
+/// `[server] method = "paper"`, applied.
+fn paper() -> ServerConfig {
+    let mut config = ServerConfig::default();
+    config.server.method = PipelineMethod::Paper;
+    config.with_method()
 }
 
 /// `bodies` for `frames` frames: every estimate.
@@ -480,4 +552,143 @@ fn enrolment_takes_the_named_frame_and_refuses_one_no_longer_held() {
     // The oldest still held is enrolled from.
     let reply = perception.enrol_in_frame(&mut robot, 1, 3, Some(0));
     assert!(reply.ok, "{reply:?}");
+}
+
+/// Range of a tracking estimate, for messages.
+fn ranges(estimates: &[sf_shared::wire::TargetEstimate]) -> Vec<(TrackState, f64)> {
+    estimates.iter().map(|e| (e.state, e.range_m)).collect()
+}
+
+#[test]
+fn a_pair_whose_rows_disagree_is_refused_by_ours_and_ranged_by_the_paper() {
+    let rig = PinholeRig::paper();
+    let bodies = [body(&rig, 2.5, 0.05, RED), body(&rig, 4.0, -0.3, BLUE)];
+    // The right camera 15 px lower than rectification says: every matched
+    // keypoint outside the 6 px epipolar tolerance.
+    let right = Right {
+        dy_px: 15.0,
+        ..Right::same(&bodies)
+    };
+    let run_shifted = |config: &ServerConfig| {
+        let mut perception = perception_with(ScriptedDetector::new(), config);
+        let mut robot = enrolled_with(&rig, &bodies, RED, config);
+        let estimates: Vec<_> = (1..=5)
+            .map(|sequence| {
+                let frame = frame_with(&rig, perception.detector_mut(), sequence, &bodies, &right);
+                perception
+                    .process(&mut robot, &frame, Instant::now())
+                    .expect("frame")
+            })
+            .collect();
+        (estimates, robot)
+    };
+
+    let (ours, robot) = run_shifted(&ServerConfig::default());
+    assert!(
+        ours.iter().all(|e| e.state == TrackState::Searching),
+        "{:?}",
+        ranges(&ours)
+    );
+    assert_eq!(count(&robot, "fusion_rows_inconsistent"), 5);
+
+    let (paper_estimates, robot) = run_shifted(&paper());
+    assert_eq!(count(&robot, "fusion_rows_inconsistent"), 0);
+    for e in &paper_estimates {
+        assert_eq!(
+            e.state,
+            TrackState::Tracking,
+            "{:?}",
+            ranges(&paper_estimates)
+        );
+        assert_eq!(e.range_method, sf_shared::wire::RangeMethod::Centre);
+        // Centre-point disparity of a body at one depth: the true range.
+        assert!((e.range_m - 2.5).abs() < 0.05, "range {}", e.range_m);
+    }
+}
+
+#[test]
+fn the_paper_publishes_each_measurement_raw_and_takes_a_look_alike_elsewhere() {
+    let rig = PinholeRig::paper();
+    let target = body(&rig, 2.5, 0.05, RED);
+    let lookalike = body(&rig, 4.5, -0.25, RED);
+    let config = paper();
+    let mut perception = perception_with(ScriptedDetector::new(), &config);
+    let mut robot = enrolled_with(&rig, &[target], RED, &config);
+    // Template: the paper's hue-only histogram.
+    let template = robot.template.as_ref().expect("template");
+    assert_eq!(template.config.descriptor, DescriptorKind::Hue);
+    assert_eq!(template.config, ident::IdentConfig::paper());
+
+    // No Kalman tracker: the first pair is already the published target
+    // (ours waits for `reacquire_frames` agreeing pairs).
+    let first = run(&mut perception, &mut robot, 1, 1, &[target]);
+    assert_eq!(first[0].state, TrackState::Tracking);
+    let mut ours = self::perception(ScriptedDetector::new());
+    let mut ours_robot = enrolled(&rig, &[target], RED);
+    let ours_first = run(&mut ours, &mut ours_robot, 1, 3, &[target]);
+    assert_eq!(ours_first[0].state, TrackState::Searching);
+    assert_eq!(ours_first[2].state, TrackState::Tracking);
+
+    // The target hidden, a look-alike 2 m further: the paper jumps to it,
+    // ours coasts on the target's prediction (the gate refuses the jump).
+    let paper_jump = run(&mut perception, &mut robot, 2, 1, &[lookalike]);
+    assert_eq!(paper_jump[0].state, TrackState::Tracking);
+    assert!(
+        (paper_jump[0].range_m - 4.5).abs() < 0.1,
+        "{:?}",
+        ranges(&paper_jump)
+    );
+    let ours_jump = run(&mut ours, &mut ours_robot, 4, 1, &[lookalike]);
+    assert_eq!(
+        ours_jump[0].state,
+        TrackState::Coasting,
+        "{:?}",
+        ranges(&ours_jump)
+    );
+    assert!((ours_jump[0].range_m - 2.5).abs() < 0.1);
+
+    // Nobody: no coasting, lost at once.
+    let gone = run(&mut perception, &mut robot, 3, 1, &[]);
+    assert_eq!(gone[0].state, TrackState::Lost);
+}
+
+#[test]
+fn a_late_right_capture_of_a_walking_person_is_corrected_by_ours_not_by_the_paper() {
+    let rig = PinholeRig::paper();
+    // 0.3 m/s to the right at 2.5 m; the right camera fires 50 ms late.
+    let speed_m_per_s = 0.3;
+    let skew_ns = 50_000_000;
+    let at = |sequence: u64, extra_s: f64| {
+        let t = sequence as f64 * FRAME_NS as f64 * 1e-9 + extra_s;
+        let mut b = body(&rig, 2.5, 0.2, RED);
+        b.at.x_m += speed_m_per_s * (t - 0.1);
+        b
+    };
+    let last_range = |config: &ServerConfig| {
+        let mut perception = perception_with(ScriptedDetector::new(), config);
+        let mut robot = enrolled_with(&rig, &[at(1, 0.0)], RED, config);
+        let mut last = None;
+        for sequence in 1..=12 {
+            let left = [at(sequence, 0.0)];
+            let right = [at(sequence, skew_ns as f64 * 1e-9)];
+            let right = Right {
+                skew_ns,
+                ..Right::same(&right)
+            };
+            let frame = frame_with(&rig, perception.detector_mut(), sequence, &left, &right);
+            let e = perception
+                .process(&mut robot, &frame, Instant::now())
+                .expect("frame");
+            last = Some(e);
+        }
+        last.expect("estimates")
+    };
+    let ours = last_range(&ServerConfig::default());
+    assert_eq!(ours.state, TrackState::Tracking);
+    assert!((ours.range_m - 2.5).abs() < 0.1, "ours {}", ours.range_m);
+    // Uncorrected, the right view's 1.5 cm of walking reads as ~3.8 px
+    // less disparity: about 3 m.
+    let paper = last_range(&paper());
+    assert_eq!(paper.state, TrackState::Tracking);
+    assert!(paper.range_m - 2.5 > 0.3, "paper {}", paper.range_m);
 }

@@ -43,6 +43,12 @@ pub struct TrackConfig {
     /// keypoint disparities of one body are not independent, so the fused
     /// sigma can be optimistic.
     pub min_measurement_sigma_m: f64,
+    /// Run the Kalman filter above (the default). Off (the paper's method,
+    /// `[server] method = "paper"`): each frame's most similar candidate is
+    /// published as measured, `Tracking`, with no gate, no prediction and
+    /// no coasting; a frame without one is `Lost` once a target was seen
+    /// (`Searching` before).
+    pub filter: bool,
 }
 
 impl Default for TrackConfig {
@@ -54,6 +60,7 @@ impl Default for TrackConfig {
             reacquire_frames: 3,
             initial_speed_sigma_m_per_s: 1.5,
             min_measurement_sigma_m: 0.03,
+            filter: true,
         }
     }
 }
@@ -332,6 +339,9 @@ impl Tracker {
     /// Advances the tracker to a frame captured at `capture_ns` with what
     /// fusion found in it.
     pub fn update(&mut self, capture_ns: u64, observations: &FrameObservations) -> TrackEstimate {
+        if !self.config.filter {
+            return self.raw_update(observations);
+        }
         let config = self.config.clone();
         let phase = std::mem::replace(
             &mut self.phase,
@@ -407,6 +417,36 @@ impl Tracker {
         };
         self.phase = phase;
         estimate
+    }
+
+    /// Without the filter: the most similar candidate as measured.
+    fn raw_update(&mut self, observations: &FrameObservations) -> TrackEstimate {
+        let seen_before = matches!(self.phase, Phase::Acquiring { lost: true, .. });
+        let Some(observation) = observations.candidates.first() else {
+            let state = if seen_before {
+                TrackState::Lost
+            } else {
+                TrackState::Searching
+            };
+            return no_track(state, observations.ambiguous);
+        };
+        // `lost: true` remembers that a target was seen.
+        self.phase = Phase::Acquiring {
+            lost: true,
+            tentative: None,
+        };
+        TrackEstimate {
+            state: TrackState::Tracking,
+            range_m: observation.range_m,
+            bearing_rad: observation.bearing_rad,
+            sigma_range_m: observation.sigma_range_m,
+            sigma_bearing_rad: observation.sigma_bearing_rad,
+            similarity: observation.similarity,
+            ambiguous: observations.ambiguous,
+            method: observation.method,
+            chosen: Some(0),
+            velocity_m_per_s: (0.0, 0.0),
+        }
     }
 
     fn acquire(

@@ -286,3 +286,40 @@ fn an_out_of_order_frame_does_not_move_time_backwards() {
     assert_eq!(estimate.state, TrackState::Tracking);
     assert!(estimate.range_m.is_finite());
 }
+
+#[test]
+fn without_the_filter_each_frame_publishes_its_most_similar_candidate_raw() {
+    let config = TrackConfig {
+        filter: false,
+        ..TrackConfig::default()
+    };
+    let mut tracker = Tracker::new(config);
+    // Nothing seen yet: searching.
+    let none = tracker.update(0, &frame(vec![]));
+    assert_eq!(none.state, TrackState::Searching);
+    // The first measurement is published at once (no reacquire frames),
+    // exactly as measured.
+    let first = tracker.update(FRAME_NS, &frame(vec![at(2.0, 0.1, 0.9), at(4.0, 0.0, 0.7)]));
+    assert_eq!(first.state, TrackState::Tracking);
+    assert_eq!(first.chosen, Some(0));
+    assert!((first.range_m - 2.0).abs() < 1e-12);
+    assert_eq!(first.method, RangeMethod::Keypoints);
+    // A jump the filter's gate would refuse is taken as it comes: no gate.
+    let jump = tracker.update(2 * FRAME_NS, &frame(vec![at(5.5, -1.0, 0.8)]));
+    assert_eq!(jump.state, TrackState::Tracking);
+    assert!((jump.range_m - 5.5).abs() < 1e-12);
+    assert_eq!(jump.velocity_m_per_s, (0.0, 0.0));
+    // No coasting: a frame without a candidate is lost at once.
+    let gone = tracker.update(3 * FRAME_NS, &frame(vec![]));
+    assert_eq!(gone.state, TrackState::Lost);
+    assert!(gone.sigma_range_m.is_infinite());
+
+    // The filter, on the same frames, waits for reacquire_frames and
+    // refuses the jump.
+    let mut filtered = Tracker::new(TrackConfig::default());
+    let first = filtered.update(FRAME_NS, &frame(vec![at(2.0, 0.1, 0.9)]));
+    assert_eq!(first.state, TrackState::Searching);
+    let n = acquired(&mut filtered, 2.0, 0.1, 2);
+    let jump = filtered.update(n * FRAME_NS, &frame(vec![at(5.5, -1.0, 0.8)]));
+    assert_eq!(jump.state, TrackState::Coasting);
+}

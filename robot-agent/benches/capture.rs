@@ -16,6 +16,7 @@
 //! decoded from disk for every pair as a webcam's MJPEG stream would be) and
 //! vtest.avi played as both eyes (768x576 decoded and resized), both
 //! installed by deploy/setup.sh. A missing one prints SKIP.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -198,6 +199,7 @@ fn paced(name: &str, cfg: &CaptureConfig, seconds: f64) -> Result<(), String> {
                 Box::new(CountingSink),
                 &stop2,
                 &stats2,
+                &robot_agent::agent::SystemClock,
             )
         })
         .map_err(|e| e.to_string())?;

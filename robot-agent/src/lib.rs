@@ -9,6 +9,7 @@
 
 pub mod agent;
 pub mod capture;
+pub mod clock;
 pub mod commands;
 pub mod control;
 pub mod pioneer;

@@ -121,7 +121,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                             sample.key_expr().as_str(),
                             &sample.encoding().to_string(),
                             &payload,
-                            std::time::Instant::now(),
+                            sf_shared::monotonic_now(),
                         )
                     }
                     Some(Ok(token)) = async {

@@ -171,7 +171,7 @@ mod tests {
 
     #[test]
     fn rates_need_two_arrivals_and_count_intervals() {
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let mut meter = RateMeter::new();
         let first = meter.observe("k", 30_000, start);
         assert_eq!((first.count, first.rate_hz), (1, None));
@@ -191,7 +191,7 @@ mod tests {
 
     #[test]
     fn arrivals_older_than_the_window_are_forgotten() {
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let mut meter = RateMeter::new();
         for i in 0..10u64 {
             meter.observe("k", 1, start + Duration::from_millis(i * 10));
@@ -222,7 +222,7 @@ mod tests {
         };
         let payload = sf_shared::wire::encode(&frame);
         let mut tap = Tap::new();
-        let now = Instant::now();
+        let now = sf_shared::monotonic_now();
         let encoding = sf_shared::wire::MessageKind::StereoFrame.encoding();
         tap.line("follow/r/stereo", &encoding, &payload, now);
         let line = tap.line(

@@ -1,6 +1,7 @@
 //! Safety rules of issue 7, each against the whole agent: the simulated
 //! Pioneer on a real pty behind the real ARCOS driver, real zenoh on loopback,
 //! a scripted perception server.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod agent_util;
 

@@ -3,6 +3,7 @@
 //! stopped with SIGTERM (a clean VEL 0, RVEL 0, ENABLE 0, CLOSE), and run to
 //! the end of `--for` against a simulated Pioneer behind a symlinked pty
 //! (the `sf-sim pioneer --link` process itself is tested in `sim/tests`).
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod pioneer_util;
 

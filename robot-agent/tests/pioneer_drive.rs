@@ -2,6 +2,7 @@
 //! watchdog, PULSE while idle, setpoint expiry, clamping, zero-first after a
 //! silence, and the stall / bumper / e-stop bits. Real driver, simulator on
 //! a real pty.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod pioneer_util;
 

@@ -3,6 +3,7 @@
 //! firmware gets the speed caps at connect; a released hardware e-stop does
 //! not bring the motors back without a new request. Real driver, simulated
 //! Pioneer (unpowered motors coast) on a real pty.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod pioneer_util;
 

@@ -1,6 +1,7 @@
 //! A bad line: 5% corrupted bytes both ways, dropped bytes, bad checksums,
 //! silence, and garbage where a robot should be. The driver keeps its
 //! session where the robot is still there, and never panics.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod pioneer_util;
 

@@ -32,9 +32,25 @@ pub mod wire;
 /// Capture times travel in this unit; both nodes are expected to run NTP/PTP
 /// (the skew between robot and server clocks only affects reported latency,
 /// never geometry, which uses the robot's own stamps).
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the one reader of the wall clock outside the agent's and the simulation's clocks"
+)]
 pub fn unix_time_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
         .unwrap_or(0)
+}
+
+/// Now on the process's monotonic clock, for measuring how long something
+/// took (latency, throughput, a tool's timeout): never for control, which
+/// takes its time from the agent's `Clock` (clippy.toml bans
+/// `Instant::now` elsewhere so that nothing bypasses that clock by accident).
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the one monotonic reader for measurements outside the clocks"
+)]
+pub fn monotonic_now() -> std::time::Instant {
+    std::time::Instant::now()
 }

@@ -50,7 +50,7 @@ impl LogLimiter {
     /// `Some(lines held back since the last one)` when a line may be
     /// written now; `None` (and one more held back) otherwise.
     pub fn allow(&self) -> Option<u64> {
-        self.allow_at(Instant::now())
+        self.allow_at(crate::monotonic_now())
     }
 
     /// [`Self::allow`] at a given time (tests).
@@ -71,6 +71,7 @@ impl LogLimiter {
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 mod tests {
     use super::*;
 

@@ -293,7 +293,7 @@ impl<M: JsonView> StreamPublisher<M> {
             })?;
         let mut mirrored_bytes = None;
         if let Some(mirror) = &self.mirror {
-            if self.gate.admit(Instant::now()) {
+            if self.gate.admit(crate::monotonic_now()) {
                 let line = message.json_view().to_string();
                 mirrored_bytes = Some(line.len());
                 mirror.put(line).wait().map_err(|e| PublishError::Put {
@@ -354,7 +354,7 @@ impl PreviewPublisher {
 
     /// Sends `jpeg` if the interval has passed since the last one; `true` if sent.
     pub async fn offer(&mut self, jpeg: Vec<u8>) -> Result<bool, PublishError> {
-        if !self.gate.admit(Instant::now()) {
+        if !self.gate.admit(crate::monotonic_now()) {
             return Ok(false);
         }
         self.publisher
@@ -414,6 +414,7 @@ async fn declare_token(session: &Session, key: String) -> Result<LivelinessToken
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 mod tests {
     use super::*;
     use crate::wire::{TargetEstimate, Telemetry};

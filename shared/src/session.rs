@@ -194,6 +194,7 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 mod tests {
     use super::*;
 

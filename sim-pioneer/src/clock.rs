@@ -1,5 +1,12 @@
 //! The closed-loop simulation's virtual clock: wall time minus the time
-//! spent paused.
+//! spent paused, times a time scale.
+//!
+//! The time scale (default 1) makes virtual time run that many times faster
+//! than the wall while the clock runs; pauses are unchanged. Everything in
+//! the closed loop waits on this clock (the simulated Pioneer's physics and
+//! SIPs, the driver's reads and cadence, the agent's tick, the cameras'
+//! frame slots, the people's motion, which follows frame time), so a scaled
+//! run is the same run in less wall time, as long as the machine keeps up.
 //!
 //! In lock-step runs the simulated cameras pause the clock when they take a
 //! frame, and the agent resumes it once that frame's estimate has reached
@@ -10,7 +17,7 @@
 //!
 //! [`PauseLedger`] is the bookkeeping, pure and driven by explicit instants
 //! (unit-tested without sleeping); [`SimClock`] is the shared handle that
-//! reads the wall clock.
+//! reads the wall clock (one of the few places clippy.toml lets read it).
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -20,6 +27,14 @@ use std::time::{Duration, Instant};
 /// one total. Stamps converted by [`PauseLedger::elapsed_at`] are at most a
 /// few control periods old, far fewer pauses than this ago.
 const PAUSES_KEPT: usize = 64;
+
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the simulation's clock is built on the wall clock"
+)]
+fn wall_instant() -> Instant {
+    Instant::now()
+}
 
 /// When the clock was paused: a pure record, all instants passed in.
 #[derive(Debug, Clone)]
@@ -33,18 +48,37 @@ pub struct PauseLedger {
     /// The open pause, if the clock is paused now.
     open: Option<Instant>,
     pauses: u64,
+    /// Virtual seconds per running wall second.
+    scale: f64,
 }
 
 impl PauseLedger {
     /// A running clock whose virtual time is zero at `origin`.
     pub fn new(origin: Instant) -> Self {
+        Self::with_scale(origin, 1.0)
+    }
+
+    /// [`Self::new`] with virtual time running `scale` times faster than
+    /// the wall while not paused (a scale that is not finite and positive
+    /// counts as 1).
+    pub fn with_scale(origin: Instant, scale: f64) -> Self {
         Self {
             origin,
             closed: VecDeque::new(),
             folded: Duration::ZERO,
             open: None,
             pauses: 0,
+            scale: if scale.is_finite() && scale > 0.0 {
+                scale
+            } else {
+                1.0
+            },
         }
+    }
+
+    /// Virtual seconds per running wall second.
+    pub fn scale(&self) -> f64 {
+        self.scale
     }
 
     /// Stops virtual time at `at` (no effect when already paused).
@@ -101,8 +135,14 @@ impl PauseLedger {
 
     /// Virtual time elapsed from the origin to the wall instant `at`.
     pub fn elapsed_at(&self, at: Instant) -> Duration {
-        at.saturating_duration_since(self.origin)
-            .saturating_sub(self.paused_before(at))
+        let running = at
+            .saturating_duration_since(self.origin)
+            .saturating_sub(self.paused_before(at));
+        if self.scale == 1.0 {
+            running
+        } else {
+            running.mul_f64(self.scale)
+        }
     }
 }
 
@@ -126,9 +166,16 @@ impl SimClock {
     /// current unix time, so they look like the wall-clock stamps they
     /// replace (and fall behind them by the time spent paused).
     pub fn new() -> Self {
-        let origin = Instant::now();
+        Self::with_time_scale(1.0)
+    }
+
+    /// A clock whose virtual time runs `scale` times faster than the wall
+    /// while it is not paused (see the module docs; not finite or not
+    /// positive: 1).
+    pub fn with_time_scale(scale: f64) -> Self {
+        let origin = wall_instant();
         Self {
-            ledger: Arc::new(Mutex::new(PauseLedger::new(origin))),
+            ledger: Arc::new(Mutex::new(PauseLedger::with_scale(origin, scale))),
             origin,
             origin_unix_ns: sf_shared::unix_time_ns(),
         }
@@ -139,14 +186,30 @@ impl SimClock {
         self.ledger.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// Virtual seconds per running wall second.
+    pub fn time_scale(&self) -> f64 {
+        self.lock().scale()
+    }
+
+    /// How long `span` of virtual time lasts on the wall clock while the
+    /// clock runs.
+    pub fn wall_span(&self, span: Duration) -> Duration {
+        let scale = self.time_scale();
+        if scale == 1.0 {
+            span
+        } else {
+            span.div_f64(scale)
+        }
+    }
+
     /// Stops virtual time now.
     pub fn pause(&self) {
-        self.lock().pause(Instant::now());
+        self.lock().pause(wall_instant());
     }
 
     /// Lets virtual time run again.
     pub fn resume(&self) {
-        self.lock().resume(Instant::now());
+        self.lock().resume(wall_instant());
     }
 
     /// Whether the clock is paused now.
@@ -156,12 +219,12 @@ impl SimClock {
 
     /// Virtual time since the clock was made.
     pub fn elapsed(&self) -> Duration {
-        self.lock().elapsed_at(Instant::now())
+        self.lock().elapsed_at(wall_instant())
     }
 
     /// Wall time spent paused so far.
     pub fn paused_total(&self) -> Duration {
-        self.lock().paused_before(Instant::now())
+        self.lock().paused_before(wall_instant())
     }
 
     /// How many times the clock was paused.
@@ -171,7 +234,7 @@ impl SimClock {
 
     /// Virtual now as unix-like nanoseconds.
     pub fn now_ns(&self) -> u64 {
-        self.ns_of(Instant::now())
+        self.ns_of(wall_instant())
     }
 
     /// The virtual stamp of the wall instant `at` (a SIP's arrival, say).
@@ -189,12 +252,12 @@ impl SimClock {
             if now >= target {
                 return;
             }
-            // Running: virtual time advances at the wall's rate. Paused:
-            // look again shortly.
+            // Running: virtual time advances at the scaled wall's rate.
+            // Paused: look again shortly.
             let wait = if self.is_paused() {
-                Duration::from_millis(5)
+                Duration::from_millis(2)
             } else {
-                target - now
+                self.wall_span(target - now)
             };
             std::thread::sleep(wait);
         }
@@ -202,6 +265,10 @@ impl SimClock {
 }
 
 #[cfg(test)]
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the tests drive the ledger with wall instants"
+)]
 mod tests {
     use super::*;
 
@@ -273,6 +340,27 @@ mod tests {
         let recent = t0 + ms(499 * 1000 + 250);
         let expected = ledger.elapsed_at(t0 + ms(499 * 1000 + 200));
         assert_eq!(ledger.elapsed_at(recent), expected);
+    }
+
+    #[test]
+    fn a_scaled_clock_runs_faster_between_pauses_only() {
+        let t0 = Instant::now();
+        let mut ledger = PauseLedger::with_scale(t0, 4.0);
+        assert_eq!(ledger.elapsed_at(t0 + ms(100)), ms(400));
+        ledger.pause(t0 + ms(100));
+        // A pause of 900 ms of wall time adds nothing, scaled or not.
+        assert_eq!(ledger.elapsed_at(t0 + ms(1000)), ms(400));
+        ledger.resume(t0 + ms(1000));
+        assert_eq!(ledger.elapsed_at(t0 + ms(1050)), ms(600));
+        assert_eq!(PauseLedger::with_scale(t0, f64::NAN).scale(), 1.0);
+        assert_eq!(PauseLedger::with_scale(t0, -2.0).scale(), 1.0);
+
+        let clock = SimClock::with_time_scale(10.0);
+        assert_eq!(clock.wall_span(ms(500)), ms(50));
+        let wall = Instant::now();
+        clock.sleep_until_elapsed(clock.elapsed() + ms(300));
+        // 300 ms of virtual time took about 30 ms of wall time.
+        assert!(wall.elapsed() < ms(250), "{:?}", wall.elapsed());
     }
 
     #[test]

@@ -3,9 +3,10 @@
 //! wall clock unless someone pauses it (lock-step simulation).
 //!
 //! While the clock is paused the robot does not move, but it keeps sending
-//! SIPs of its frozen state at its SIP period of wall time, so the driver
-//! (whose link timeout is wall time) does not take a long pause for a lost
-//! link.
+//! SIPs of its frozen state at its SIP period of wall time, so a driver on
+//! the wall clock (another process) does not take a long pause for a lost
+//! link. With a time scale the loop wakes that much more often, so SIPs and
+//! physics keep their virtual timing.
 
 use std::io;
 use std::os::fd::OwnedFd;
@@ -113,7 +114,7 @@ fn serve(
     // Wall instant of the next SIP of the frozen state while paused.
     let mut held_sip_due: Option<Instant> = None;
     while !stop.load(Ordering::SeqCst) {
-        let n = link.read_timeout(&mut buf, TICK)?;
+        let n = link.read_timeout(&mut buf, clock.wall_span(TICK))?;
         let out = {
             let mut robot = handle.lock();
             let now = clock.elapsed();
@@ -124,7 +125,7 @@ fn serve(
             }
             if clock.is_paused() {
                 let period = robot.config().sip_period;
-                let wall = Instant::now();
+                let wall = sf_shared::monotonic_now();
                 let due = *held_sip_due.get_or_insert(wall + period);
                 if wall >= due {
                     robot.emit_held_sip();

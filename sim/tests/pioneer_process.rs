@@ -1,6 +1,7 @@
 //! The `sf-sim pioneer` process: it prints its pty and link, a driver gets
 //! SIPs through the link, SIGTERM ends it cleanly with its summary and the
 //! link removed.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::io::{BufRead as _, BufReader, Read as _};
 use std::process::{Command, Stdio};

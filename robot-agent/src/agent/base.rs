@@ -4,7 +4,6 @@
 
 use sf_shared::wire::{ControllerState, Pose2D, RobotStatus, Twist2D};
 
-use super::clock::Clock;
 use crate::control::BaseFeedback;
 use crate::pioneer::{PioneerHandle, PioneerStatus};
 
@@ -31,8 +30,9 @@ pub trait MobileBase: Send {
     fn set_velocity(&mut self, command: Twist2D);
     /// Powers the motors on or off.
     fn enable_motors(&mut self, on: bool);
-    /// The latest odometry and flags, stamped by `clock`.
-    fn report(&mut self, clock: &dyn Clock) -> BaseReport;
+    /// The latest odometry and flags, stamped in the control time of the
+    /// clock the base runs on (the agent's).
+    fn report(&mut self) -> BaseReport;
     /// The wire status message stamped `stamp_ns`, for publishing.
     fn robot_status(
         &mut self,
@@ -42,13 +42,13 @@ pub trait MobileBase: Send {
     ) -> RobotStatus;
 }
 
-/// Converts a driver status into controller feedback, stamped in `clock`'s
-/// control time.
-pub fn feedback_of(status: &PioneerStatus, clock: &dyn Clock) -> Option<BaseFeedback> {
+/// Converts a driver status into controller feedback, stamped in the
+/// driver's control time (the driver runs on the agent's clock).
+pub fn feedback_of(status: &PioneerStatus) -> Option<BaseFeedback> {
     if !status.link_up {
         return None;
     }
-    let stamp_ns = status.last_sip_at.map(|at| clock.control_ns_of(at))?;
+    let stamp_ns = status.last_sip_at.map(|at| at.as_ns())?;
     Some(BaseFeedback {
         stamp_ns,
         pose: Pose2D {
@@ -89,12 +89,12 @@ impl MobileBase for PioneerHandle {
         PioneerHandle::enable_motors(self, on);
     }
 
-    fn report(&mut self, clock: &dyn Clock) -> BaseReport {
+    fn report(&mut self) -> BaseReport {
         let dead = self.driver_death();
         let status = self.status();
         BaseReport {
             link_up: status.link_up,
-            feedback: feedback_of(&status, clock),
+            feedback: feedback_of(&status),
             sample_count: status.sips,
             last_error: status.last_error.clone(),
             dead,
@@ -115,15 +115,14 @@ impl MobileBase for PioneerHandle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::clock::SystemClock;
+    use crate::clock::ControlTime;
     use sf_arcos::OdomPose;
-    use std::time::Instant;
 
     #[test]
     fn feedback_converts_units_and_needs_a_link() {
         let mut status = PioneerStatus {
             link_up: true,
-            last_sip_at: Some(Instant::now()),
+            last_sip_at: Some(ControlTime::from_ns(7_000_000_123)),
             pose: OdomPose {
                 x_mm: 1500.0,
                 y_mm: -200.0,
@@ -135,13 +134,13 @@ mod tests {
             front_bumpers: 1,
             ..PioneerStatus::default()
         };
-        let fb = feedback_of(&status, &SystemClock).expect("link up");
+        let fb = feedback_of(&status).expect("link up");
         assert_eq!(fb.pose.x_m, 1.5);
         assert!((fb.pose.theta_rad - (0.1 + std::f64::consts::TAU)).abs() < 1e-12);
         assert_eq!(fb.velocity.linear_m_per_s, 0.3);
         assert_eq!(fb.bumpers, 1);
-        assert!(fb.stamp_ns.abs_diff(SystemClock.control_ns()) < 1_000_000_000);
+        assert_eq!(fb.stamp_ns, 7_000_000_123);
         status.link_up = false;
-        assert!(feedback_of(&status, &SystemClock).is_none());
+        assert!(feedback_of(&status).is_none());
     }
 }

@@ -23,11 +23,14 @@
 //! so systemd restarts it.
 
 pub mod base;
-pub mod clock;
+/// The clock lives at the crate root (the driver and capture take it too).
+pub use crate::clock;
 pub mod config;
 pub mod run;
 
+pub use crate::clock::{
+    Clock, ControlTime, ManualClock, SharedClock, SystemClock, WallOffset, WallStep,
+};
 pub use base::{BaseReport, MobileBase};
-pub use clock::{Clock, SharedClock, SystemClock, WallOffset, WallStep};
 pub use config::{AgentConfig, AgentSettings};
 pub use run::{run_agent, run_agent_with, AgentError, AgentOptions, AgentSummary};

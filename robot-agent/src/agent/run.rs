@@ -2,7 +2,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use sf_shared::log_limit::{LogLimiter, DEFAULT_INTERVAL};
 use sf_shared::publish::{declare_alive, PublishError, StreamPublisher};
@@ -14,10 +14,10 @@ use zenoh::handlers::RingChannel;
 use zenoh::sample::{Sample, SampleKind};
 
 use super::base::MobileBase;
-use super::clock::{SharedClock, SystemClock, WallOffset, WallStepSeen};
 use super::config::{AgentConfig, NODE_NAME};
 use crate::capture::stream::{FrameSink, Streamer, ZenohFrameSink};
 use crate::capture::{CaptureStats, StereoSource};
+use crate::clock::{SharedClock, SystemClock, WallOffset, WallStepSeen};
 use crate::control::controller::{CommandOutcome, ControlOutput, ControllerStats};
 use crate::control::FollowController;
 
@@ -344,7 +344,7 @@ impl Loop<'_> {
     }
 
     fn service_base(&mut self) {
-        let report = self.base.report(self.clock.as_ref());
+        let report = self.base.report();
         if let Some(why) = report.dead {
             self.controller.on_link_lost();
             self.base_death.get_or_insert(why);
@@ -465,8 +465,14 @@ pub async fn run_agent_with(
                 Some(wrap) => wrap(sink),
                 None => sink,
             };
-            let streamer = Streamer::spawn(&cfg.robot_id, cfg.camera.clone(), source, sink)
-                .map_err(|e| AgentError::Capture(e.to_string()))?;
+            let streamer = Streamer::spawn_with_clock(
+                &cfg.robot_id,
+                cfg.camera.clone(),
+                source,
+                sink,
+                std::sync::Arc::clone(&clock),
+            )
+            .map_err(|e| AgentError::Capture(e.to_string()))?;
             tracing::info!("capturing from {}", streamer.description());
             Some(streamer)
         }
@@ -516,11 +522,15 @@ pub async fn run_agent_with(
     let control_period = Duration::from_secs_f64(1.0 / cfg.agent.control_rate_hz);
     let status_period = Duration::from_secs_f64(1.0 / cfg.agent.status_rate_hz);
     let telemetry_period = Duration::from_secs_f64(cfg.agent.telemetry_period_s);
-    let mut control = tokio::time::interval(control_period);
+    // The tick's period is control time: on a simulation's clock that runs
+    // faster than the wall, the tick runs faster too. Status and telemetry
+    // are due in control time as well.
+    let mut control = tokio::time::interval(state.clock.wall_span(control_period));
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut next_status = Instant::now();
-    let mut next_telemetry = Instant::now() + telemetry_period;
-    let mut cpu_mark = (Instant::now(), process_cpu_ns());
+    let mut next_status = state.clock.now();
+    let mut next_telemetry = state.clock.now() + telemetry_period;
+    // CPU use is per second of the machine's time, whatever the clock.
+    let mut cpu_mark = (sf_shared::monotonic_now(), process_cpu_ns());
     tracing::info!(
         "robot-agent {} up: watching {server_key} for the perception server",
         cfg.robot_id
@@ -561,9 +571,9 @@ pub async fn run_agent_with(
                     tracing::info!("the camera source has ended: stopping");
                     break;
                 }
-                let wall = Instant::now();
-                if wall >= next_status {
-                    next_status = wall + status_period;
+                let due = state.clock.now();
+                if due >= next_status {
+                    next_status = due + status_period;
                     let stamp_ns = state.clock.wall_ns();
                     let mut status = state.base.robot_status(&state.robot_id, out.state, stamp_ns);
                     status.stop_reason = out.reason;
@@ -573,9 +583,9 @@ pub async fn run_agent_with(
                         tracing::debug!("{err}");
                     }
                 }
-                if wall >= next_telemetry {
-                    next_telemetry = wall + telemetry_period;
-                    let cpu_now = (wall, process_cpu_ns());
+                if due >= next_telemetry {
+                    next_telemetry = due + telemetry_period;
+                    let cpu_now = (sf_shared::monotonic_now(), process_cpu_ns());
                     let cpu_percent = match (cpu_mark.1, cpu_now.1) {
                         (Some(a), Some(b)) => {
                             let elapsed = cpu_now.0.duration_since(cpu_mark.0).as_nanos() as f64;

@@ -9,7 +9,9 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use crate::clock::{Clock, SharedClock, SystemClock};
 
 use sf_shared::keys::RobotKeys;
 use sf_shared::pairing::encode_for_transport;
@@ -103,12 +105,24 @@ pub struct Streamer {
 }
 
 impl Streamer {
-    /// Starts capturing from `source` into `sink` on a named thread.
+    /// Starts capturing from `source` into `sink` on a named thread, paced
+    /// by the robot's clock.
     pub fn spawn(
         robot_id: &str,
         cfg: CaptureConfig,
         source: Box<dyn StereoSource>,
         sink: Box<dyn FrameSink>,
+    ) -> std::io::Result<Self> {
+        Self::spawn_with_clock(robot_id, cfg, source, sink, Arc::new(SystemClock))
+    }
+
+    /// [`Self::spawn`], a source that is not live paced by `clock`.
+    pub fn spawn_with_clock(
+        robot_id: &str,
+        cfg: CaptureConfig,
+        source: Box<dyn StereoSource>,
+        sink: Box<dyn FrameSink>,
+        clock: SharedClock,
     ) -> std::io::Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Mutex::new(CaptureStats::default()));
@@ -119,7 +133,9 @@ impl Streamer {
             let robot_id = robot_id.to_string();
             std::thread::Builder::new()
                 .name("stereo-capture".into())
-                .spawn(move || run_loop(&robot_id, &cfg, source, sink, &stop, &stats))?
+                .spawn(move || {
+                    run_loop(&robot_id, &cfg, source, sink, &stop, &stats, clock.as_ref())
+                })?
         };
         Ok(Self {
             stop,
@@ -167,7 +183,9 @@ impl Drop for Streamer {
 /// Pause after a failed grab before trying again.
 const GRAB_RETRY: Duration = Duration::from_millis(100);
 
-/// The loop body; public for benchmarks and tests that run it inline.
+/// The loop body; public for benchmarks and tests that run it inline. A
+/// source that is not live is paced at the frame rate of `clock`'s control
+/// time; a failed grab waits on it too.
 pub fn run_loop(
     robot_id: &str,
     cfg: &CaptureConfig,
@@ -175,12 +193,13 @@ pub fn run_loop(
     mut sink: Box<dyn FrameSink>,
     stop: &AtomicBool,
     stats: &Mutex<CaptureStats>,
+    clock: &dyn Clock,
 ) -> LoopEnd {
     let mut encoder = JpegEncoder::new(cfg.jpeg_quality);
     let camera = cfg.camera_settings();
     let period = Duration::from_nanos(cfg.period_ns());
     let mut sequence = 0u64;
-    let mut next_due = Instant::now();
+    let mut next_due = clock.now();
     let mut consecutive_errors = 0u32;
     let with_stats = |f: &mut dyn FnMut(&mut CaptureStats)| {
         if let Ok(mut s) = stats.lock() {
@@ -189,10 +208,10 @@ pub fn run_loop(
     };
     while !stop.load(Ordering::Relaxed) {
         if !source.is_live() {
-            let now = Instant::now();
+            let now = clock.now();
             if next_due > now {
-                std::thread::sleep(next_due - now);
-            } else if now - next_due > period {
+                clock.sleep_until(next_due);
+            } else if now.saturating_duration_since(next_due) > period {
                 // Far behind (a stall): restart the schedule instead of bursting.
                 next_due = now;
             }
@@ -217,7 +236,7 @@ pub fn run_loop(
                         source.describe()
                     );
                 }
-                std::thread::sleep(GRAB_RETRY);
+                clock.sleep(GRAB_RETRY);
                 continue;
             }
         };
@@ -230,7 +249,8 @@ pub fn run_loop(
             with_stats(&mut |s| s.skipped_no_subscriber += 1);
             continue;
         }
-        let started = Instant::now();
+        // The encoder's cost, on the machine's clock (a measurement).
+        let started = sf_shared::monotonic_now();
         let frame = match encoder.encode_pair(robot_id, sequence, &pair, &camera) {
             Ok(frame) => frame,
             Err(err) => {
@@ -340,10 +360,67 @@ mod tests {
             Box::new(sink),
             &AtomicBool::new(false),
             &stats,
+            &SystemClock,
         );
         let stats = stats.lock().expect("stats").clone();
         let got = got.lock().expect("got").clone();
         (end, stats, got)
+    }
+
+    /// [`Synthetic`], but paced by the loop (a file or a test pattern).
+    struct Unpaced(Synthetic);
+
+    impl StereoSource for Unpaced {
+        fn next_pair(&mut self) -> Result<CapturedPair, CaptureError> {
+            self.0.next_pair()
+        }
+        fn describe(&self) -> String {
+            "unpaced".into()
+        }
+        fn is_live(&self) -> bool {
+            false
+        }
+    }
+
+    #[test]
+    fn a_source_that_is_not_live_is_paced_on_the_injected_clock() {
+        let clock = crate::clock::ManualClock::starting_at(1_000_000_000_000);
+        let start = clock.now();
+        let got = Arc::new(Mutex::new(Vec::new()));
+        let sink = Collect {
+            wanted: Arc::new(AtomicBool::new(true)),
+            got: Arc::clone(&got),
+        };
+        let cfg = CaptureConfig {
+            width_px: 64,
+            height_px: 48,
+            frame_rate_hz: 10.0,
+            ..CaptureConfig::default()
+        };
+        let stats = Mutex::new(CaptureStats::default());
+        let wall = sf_shared::monotonic_now();
+        let end = run_loop(
+            "r1",
+            &cfg,
+            Box::new(Unpaced(Synthetic { left: 20 })),
+            Box::new(sink),
+            &AtomicBool::new(false),
+            &stats,
+            &clock,
+        );
+        assert!(matches!(end, LoopEnd::EndOfStream(_)), "{end:?}");
+        assert_eq!(got.lock().expect("got").len(), 20);
+        // 20 pairs and the end of the stream at 10 Hz: 2 s of the clock's
+        // time, none of the wall's (it never slept).
+        assert_eq!(
+            clock.now().saturating_duration_since(start),
+            Duration::from_secs(2)
+        );
+        assert!(
+            wall.elapsed() < Duration::from_secs(2),
+            "{:?}",
+            wall.elapsed()
+        );
     }
 
     #[test]

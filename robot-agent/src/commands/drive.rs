@@ -7,7 +7,7 @@ use std::io::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context as _;
 
@@ -120,7 +120,8 @@ fn drive(args: &Args, cfg: &PioneerConfig, stop: &AtomicBool) -> anyhow::Result<
     };
     let mut robot = Pioneer::connect(Box::new(opener), cfg)
         .with_context(|| format!("connecting to the robot on {}", cfg.port.display()))?;
-    let start = Instant::now();
+    let clock = std::sync::Arc::clone(robot.clock());
+    let start = clock.now();
     {
         let s = robot.status();
         let id = s.identity.as_ref();
@@ -139,14 +140,20 @@ fn drive(args: &Args, cfg: &PioneerConfig, stop: &AtomicBool) -> anyhow::Result<
     }
     let mut printed = robot.status().sips;
     let mut stdout = std::io::stdout().lock();
-    while !stop.load(Ordering::SeqCst) && start.elapsed() < args.duration {
+    while !stop.load(Ordering::SeqCst)
+        && clock.now().saturating_duration_since(start) < args.duration
+    {
         robot.set_motion(args.vel, args.rvel);
         match robot.service(Duration::from_millis(20)) {
             Ok(s) => {
                 if s.sips != printed {
                     printed = s.sips;
                     // A closed stdout (a pipe reader gone) must not stop the shutdown below.
-                    let _ = writeln!(stdout, "{}", sip_line(start.elapsed(), s));
+                    let _ = writeln!(
+                        stdout,
+                        "{}",
+                        sip_line(clock.now().saturating_duration_since(start), s)
+                    );
                 }
             }
             Err(err) => eprintln!("drive: {err}"),
@@ -158,7 +165,7 @@ fn drive(args: &Args, cfg: &PioneerConfig, stop: &AtomicBool) -> anyhow::Result<
     eprintln!(
         "drive: stopped after {:.2}s: {} SIPs, pose x_mm={:.1} y_mm={:.1} th_deg={:.1}, \
          {} bad checksums, {} link losses",
-        start.elapsed().as_secs_f64(),
+        clock.now().saturating_duration_since(start).as_secs_f64(),
         final_status.sips,
         final_status.pose.x_mm,
         final_status.pose.y_mm,

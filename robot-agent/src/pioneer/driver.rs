@@ -27,13 +27,14 @@
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use sf_shared::config::{ConfigError, Validate};
 
 use super::config::PioneerConfig;
 use super::link::{LinkOpener, RobotLink};
 use super::status::PioneerStatus;
+use crate::clock::{ControlTime, SharedClock, SystemClock};
 use sf_arcos::info::CONFIG_PACKET;
 use sf_arcos::sip::{SIP_MOVING, SIP_STOPPED};
 use sf_arcos::{
@@ -110,6 +111,7 @@ pub enum PioneerError {
 /// An open byte link plus its frame decoder.
 struct Connection {
     link: Box<dyn RobotLink>,
+    clock: SharedClock,
     decoder: Decoder,
     baud: u32,
 }
@@ -121,24 +123,27 @@ impl Connection {
     }
 
     /// The next checked packet, waiting until `deadline`.
-    fn next_packet(&mut self, deadline: Instant) -> io::Result<Option<Packet>> {
+    fn next_packet(&mut self, deadline: ControlTime) -> io::Result<Option<Packet>> {
         let mut buf = [0u8; 512];
         loop {
             if let Some(p) = self.decoder.next_packet() {
                 return Ok(Some(p));
             }
-            let now = Instant::now();
+            let now = self.clock.now();
             if now >= deadline {
                 return Ok(None);
             }
-            let n = self.link.read_timeout(&mut buf, deadline - now)?;
+            let wait = self
+                .clock
+                .wall_span(deadline.saturating_duration_since(now));
+            let n = self.link.read_timeout(&mut buf, wait)?;
             self.decoder.push(&buf[..n]);
         }
     }
 
     /// Reads and discards for `duration`, then flushes the port's input.
     fn drain(&mut self, duration: Duration) -> io::Result<()> {
-        let deadline = Instant::now() + duration;
+        let deadline = self.clock.now() + duration;
         while self.next_packet(deadline)?.is_some() {}
         self.link.clear_input()?;
         self.decoder.clear();
@@ -169,7 +174,7 @@ fn close_left_open(conn: &mut Connection) -> io::Result<()> {
 }
 
 fn sync_once(conn: &mut Connection, cfg: &PioneerConfig) -> io::Result<SyncOutcome> {
-    let listen_until = Instant::now() + cfg.listen();
+    let listen_until = conn.clock.now() + cfg.listen();
     while let Some(p) = conn.next_packet(listen_until)? {
         if is_sip(&p) {
             close_left_open(conn)?;
@@ -181,7 +186,7 @@ fn sync_once(conn: &mut Connection, cfg: &PioneerConfig) -> io::Result<SyncOutco
         .enumerate()
     {
         conn.send(&[cmd])?;
-        let deadline = Instant::now() + cfg.sync_timeout();
+        let deadline = conn.clock.now() + cfg.sync_timeout();
         loop {
             let Some(p) = conn.next_packet(deadline)? else {
                 return Ok(SyncOutcome::NoReply);
@@ -286,7 +291,7 @@ const REST_DEG_PER_S: f64 = 2.0;
 /// A stop in progress before the motors go off.
 #[derive(Debug, Clone, Copy)]
 struct Braking {
-    started: Instant,
+    started: ControlTime,
     sent: bool,
 }
 
@@ -295,7 +300,7 @@ struct Braking {
 struct PendingEnable {
     on: bool,
     sent: u32,
-    last_at: Option<Instant>,
+    last_at: Option<ControlTime>,
 }
 
 /// The Pioneer driver. See the module docs.
@@ -319,14 +324,15 @@ pub struct Pioneer {
     /// A brake changed the decelerations since the last restore.
     decel_overridden: bool,
     setpoint: (i16, i16),
-    setpoint_at: Option<Instant>,
+    setpoint_at: Option<ControlTime>,
     sent_motion: Option<(i16, i16)>,
-    last_motion_tx: Instant,
-    last_tx: Instant,
-    last_rx: Instant,
-    next_reconnect: Instant,
+    last_motion_tx: ControlTime,
+    last_tx: ControlTime,
+    last_rx: ControlTime,
+    next_reconnect: ControlTime,
     shut_down: bool,
     abort: Arc<AtomicBool>,
+    clock: SharedClock,
 }
 
 impl std::fmt::Debug for Pioneer {
@@ -339,10 +345,22 @@ impl std::fmt::Debug for Pioneer {
 }
 
 impl Pioneer {
-    /// A driver that connects on its first [`Self::service`] call.
+    /// A driver that connects on its first [`Self::service`] call, on the
+    /// robot's clock ([`SystemClock`]).
     pub fn new(opener: Box<dyn LinkOpener>, cfg: &PioneerConfig) -> Result<Self, PioneerError> {
+        Self::new_with_clock(opener, cfg, Arc::new(SystemClock))
+    }
+
+    /// [`Self::new`] on `clock`: every read timeout, command cadence,
+    /// watchdog guard, link timeout and sleep of the driver is in its
+    /// control time (a simulation's virtual time, say).
+    pub fn new_with_clock(
+        opener: Box<dyn LinkOpener>,
+        cfg: &PioneerConfig,
+        clock: SharedClock,
+    ) -> Result<Self, PioneerError> {
         cfg.validate("pioneer")?;
-        let now = Instant::now();
+        let now = clock.now();
         Ok(Self {
             port: opener.describe(),
             cfg: cfg.clone(),
@@ -368,15 +386,30 @@ impl Pioneer {
             next_reconnect: now,
             shut_down: false,
             abort: Arc::new(AtomicBool::new(false)),
+            clock,
         })
     }
 
     /// Connects now: handshake, OPEN, CONFIG. Motors stay off until
     /// [`Self::enable_motors`].
     pub fn connect(opener: Box<dyn LinkOpener>, cfg: &PioneerConfig) -> Result<Self, PioneerError> {
-        let mut driver = Self::new(opener, cfg)?;
+        Self::connect_with_clock(opener, cfg, Arc::new(SystemClock))
+    }
+
+    /// [`Self::connect`] on `clock` (see [`Self::new_with_clock`]).
+    pub fn connect_with_clock(
+        opener: Box<dyn LinkOpener>,
+        cfg: &PioneerConfig,
+        clock: SharedClock,
+    ) -> Result<Self, PioneerError> {
+        let mut driver = Self::new_with_clock(opener, cfg, clock)?;
         driver.open_session()?;
         Ok(driver)
+    }
+
+    /// The clock the driver runs on.
+    pub fn clock(&self) -> &SharedClock {
+        &self.clock
     }
 
     /// A flag that, once set (from any thread), makes a handshake in
@@ -400,11 +433,12 @@ impl Pioneer {
     /// (deg/s, positive counter-clockwise), clamped to the configured limits.
     /// The request holds for `setpoint_timeout_ms`; renew it or the robot stops.
     pub fn set_motion(&mut self, vel_mm_per_s: f64, rvel_deg_per_s: f64) {
-        self.set_motion_at(vel_mm_per_s, rvel_deg_per_s, Instant::now());
+        let now = self.clock.now();
+        self.set_motion_at(vel_mm_per_s, rvel_deg_per_s, now);
     }
 
     /// [`Self::set_motion`] for a request made at `at`.
-    pub fn set_motion_at(&mut self, vel_mm_per_s: f64, rvel_deg_per_s: f64, at: Instant) {
+    pub fn set_motion_at(&mut self, vel_mm_per_s: f64, rvel_deg_per_s: f64, at: ControlTime) {
         let clamp = |v: f64, max: f64| -> i16 {
             if v.is_finite() {
                 // |max| <= 1200, so the rounded value fits an i16.
@@ -442,7 +476,7 @@ impl Pioneer {
             self.stop();
             if self.braking.is_none() {
                 self.braking = Some(Braking {
-                    started: Instant::now(),
+                    started: self.clock.now(),
                     sent: false,
                 });
             }
@@ -454,7 +488,7 @@ impl Pioneer {
         });
     }
 
-    fn effective_setpoint(&self, now: Instant) -> (i16, i16) {
+    fn effective_setpoint(&self, now: ControlTime) -> (i16, i16) {
         if self.braking.is_some() {
             return (0, 0);
         }
@@ -466,48 +500,53 @@ impl Pioneer {
         }
     }
 
-    /// Reads SIPs and sends what is due for about `wait`; reconnects a lost
-    /// link when its retry is due (which can take longer than `wait`).
+    /// Reads SIPs and sends what is due for about `wait` of control time;
+    /// reconnects a lost link when its retry is due (which can take longer
+    /// than `wait`). While the clock stands still (a lock-step pause) it
+    /// returns after one slice, so the caller's new requests are seen.
     /// Errors report a link lost or a reconnect failed in this call; the
     /// driver stays usable and keeps retrying.
     pub fn service(&mut self, wait: Duration) -> Result<&PioneerStatus, PioneerError> {
         if self.shut_down {
             return Err(PioneerError::ShutDown);
         }
-        let end = Instant::now() + wait;
+        let end = self.clock.now() + wait;
         loop {
             self.service_slice(end)?;
-            if Instant::now() >= end {
+            if self.clock.now() >= end || self.clock.is_paused() {
                 return Ok(&self.status);
             }
         }
     }
 
-    fn service_slice(&mut self, end: Instant) -> Result<(), PioneerError> {
-        let now = Instant::now();
+    fn service_slice(&mut self, end: ControlTime) -> Result<(), PioneerError> {
+        let now = self.clock.now();
         let slice = end.saturating_duration_since(now).min(SERVICE_SLICE);
         if self.conn.is_none() {
             if now < self.next_reconnect {
-                std::thread::sleep(slice.min(self.next_reconnect - now));
+                let wait = slice.min(self.next_reconnect.saturating_duration_since(now));
+                self.clock.sleep(wait);
                 return Ok(());
             }
             return match self.open_session() {
                 Ok(()) => Ok(()),
                 Err(err) => {
-                    self.next_reconnect = Instant::now() + self.cfg.reconnect_interval();
+                    self.next_reconnect = self.clock.now() + self.cfg.reconnect_interval();
                     self.status.last_error = Some(err.to_string());
                     Err(err)
                 }
             };
         }
-        if let Err(source) = self.pump(Instant::now() + slice) {
+        let until = self.clock.now() + slice;
+        if let Err(source) = self.pump(until) {
             return Err(self.lose_link(format!("read failed: {source}")));
         }
-        let silent = Instant::now().saturating_duration_since(self.last_rx);
+        let silent = self.clock.now().saturating_duration_since(self.last_rx);
         if silent > self.cfg.link_timeout() {
             return Err(self.lose_link(format!("no valid packet for {} ms", silent.as_millis())));
         }
-        if let Err(source) = self.reflect(Instant::now()) {
+        let now = self.clock.now();
+        if let Err(source) = self.reflect(now) {
             return Err(self.lose_link(format!("write failed: {source}")));
         }
         Ok(())
@@ -515,15 +554,16 @@ impl Pioneer {
 
     /// Reads until `deadline` or the first read that returns bytes, and
     /// handles every packet they complete.
-    fn pump(&mut self, deadline: Instant) -> io::Result<()> {
+    fn pump(&mut self, deadline: ControlTime) -> io::Result<()> {
         let Some(conn) = self.conn.as_mut() else {
             return Ok(());
         };
         let mut buf = [0u8; 512];
-        let now = Instant::now();
-        let n = conn
-            .link
-            .read_timeout(&mut buf, deadline.saturating_duration_since(now))?;
+        let now = self.clock.now();
+        let wait = self
+            .clock
+            .wall_span(deadline.saturating_duration_since(now));
+        let n = conn.link.read_timeout(&mut buf, wait)?;
         conn.decoder.push(&buf[..n]);
         let mut packets = Vec::new();
         while let Some(p) = conn.decoder.next_packet() {
@@ -538,7 +578,7 @@ impl Pioneer {
     }
 
     fn handle_packet(&mut self, p: &Packet) {
-        let now = Instant::now();
+        let now = self.clock.now();
         self.last_rx = now;
         if is_sip(p) {
             match Sip::parse(p) {
@@ -565,7 +605,7 @@ impl Pioneer {
         }
     }
 
-    fn on_sip(&mut self, sip: &Sip, now: Instant) {
+    fn on_sip(&mut self, sip: &Sip, now: ControlTime) {
         let conv = self.conv;
         let local = self.odom.update(sip, &conv);
         let s = &mut self.status;
@@ -614,7 +654,7 @@ impl Pioneer {
     }
 
     /// Sends what the robot needs now (ARIA's state reflection).
-    fn reflect(&mut self, now: Instant) -> io::Result<()> {
+    fn reflect(&mut self, now: ControlTime) -> io::Result<()> {
         if self.conn.is_none() {
             return Ok(());
         }
@@ -716,7 +756,7 @@ impl Pioneer {
             reason,
         };
         self.status.last_error = Some(err.to_string());
-        self.next_reconnect = Instant::now() + self.cfg.reconnect_interval();
+        self.next_reconnect = self.clock.now() + self.cfg.reconnect_interval();
         err
     }
 
@@ -751,6 +791,7 @@ impl Pioneer {
             })?;
         let mut conn = Connection {
             link,
+            clock: std::sync::Arc::clone(&self.clock),
             decoder: Decoder::new(),
             baud: self.cfg.baud,
         };
@@ -782,7 +823,7 @@ impl Pioneer {
             conn.baud
         );
         // ARIA waits one SIP cycle between SYNC2 and OPEN.
-        std::thread::sleep(Duration::from_millis(100));
+        self.clock.sleep(Duration::from_millis(100));
         conn.send(&[Command::Open, Command::Sonar(self.cfg.sonar)])
             .map_err(io_err)?;
         // A new session's odometry starts at zero: continue from here.
@@ -796,15 +837,15 @@ impl Pioneer {
         self.conn = Some(conn);
         let sips_before = self.status.sips;
         let had_config = self.status.robot_config.take();
-        let start = Instant::now();
+        let start = self.clock.now();
         let config_deadline = start + self.cfg.config_timeout();
         let mut next_request = start;
-        while self.status.robot_config.is_none() && Instant::now() < config_deadline {
-            if Instant::now() >= next_request {
+        while self.status.robot_config.is_none() && self.clock.now() < config_deadline {
+            if self.clock.now() >= next_request {
                 if let Some(c) = self.conn.as_mut() {
                     c.send(&[Command::Config]).map_err(io_err)?;
                 }
-                next_request = Instant::now() + Duration::from_millis(300);
+                next_request = self.clock.now() + Duration::from_millis(300);
             }
             self.pump(next_request.min(config_deadline))
                 .map_err(io_err)?;
@@ -813,12 +854,17 @@ impl Pioneer {
             tracing::warn!("pioneer: no CONFIG reply; using configured limits");
             self.status.robot_config = had_config;
         }
-        let sip_deadline = Instant::now() + self.cfg.sync_timeout().max(Duration::from_millis(500));
-        while self.status.sips == sips_before && Instant::now() < sip_deadline {
+        let sip_deadline =
+            self.clock.now() + self.cfg.sync_timeout().max(Duration::from_millis(500));
+        while self.status.sips == sips_before && self.clock.now() < sip_deadline {
             self.pump(sip_deadline).map_err(io_err)?;
         }
         if self.status.sips == sips_before {
-            let waited_ms = start.elapsed().as_millis() as u64;
+            let waited_ms = self
+                .clock
+                .now()
+                .saturating_duration_since(start)
+                .as_millis() as u64;
             if let Some(mut c) = self.conn.take() {
                 let _ = c.send(&[Command::Close]);
             }
@@ -859,7 +905,7 @@ impl Pioneer {
         if let Some(c) = self.conn.as_mut() {
             c.send(&first).map_err(io_err)?;
         }
-        let now = Instant::now();
+        let now = self.clock.now();
         self.sent_motion = Some((0, 0));
         // A fresh session must not resume an old request.
         self.setpoint = (0, 0);
@@ -899,11 +945,12 @@ impl Pioneer {
         self.status.link_up = false;
         let port = self.port.clone();
         let io_err = |source| PioneerError::Io { port, source };
+        let clock = &self.clock;
         let result = conn
             .send(&[Command::Vel(0), Command::Rvel(0), Command::Enable(false)])
             .and_then(|()| {
                 // ARIA leaves the robot 100 ms between ENABLE 0 and CLOSE.
-                std::thread::sleep(Duration::from_millis(100));
+                clock.sleep(Duration::from_millis(100));
                 conn.send(&[Command::Close])
             });
         self.status.commanded_vel_mm_per_s = 0;
@@ -920,22 +967,22 @@ impl Pioneer {
     }
 
     /// A SIP that arrived after `since` shows the robot at rest.
-    fn at_rest_since(&self, since: Instant) -> bool {
+    fn at_rest_since(&self, since: ControlTime) -> bool {
         self.status.last_sip_at.is_some_and(|at| at > since) && !self.moving()
     }
 
     /// Brakes to rest and waits for it (at most `brake_timeout_ms`), blocking.
     fn brake_to_rest(&mut self) -> io::Result<()> {
-        let started = Instant::now();
+        let started = self.clock.now();
         self.status.brakes += 1;
         if let Some(c) = self.conn.as_mut() {
             c.send(&brake_commands(&self.cfg))?;
         }
         self.last_tx = started;
         let deadline = started + self.cfg.brake_timeout();
-        while Instant::now() < deadline && !self.at_rest_since(started) {
-            self.pump((Instant::now() + SERVICE_SLICE).min(deadline))?;
-            let now = Instant::now();
+        while self.clock.now() < deadline && !self.at_rest_since(started) {
+            self.pump((self.clock.now() + SERVICE_SLICE).min(deadline))?;
+            let now = self.clock.now();
             if now.saturating_duration_since(self.last_tx) >= self.cfg.refresh() {
                 // Keep the watchdog fed while waiting.
                 if let Some(c) = self.conn.as_mut() {

@@ -9,7 +9,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tokio::sync::watch;
 
@@ -17,12 +17,13 @@ use super::config::PioneerConfig;
 use super::driver::{Pioneer, PioneerError};
 use super::link::LinkOpener;
 use super::status::PioneerStatus;
+use crate::clock::{ControlTime, SharedClock, SystemClock};
 
 #[derive(Debug, Clone, Copy, Default)]
 struct Intent {
     vel_mm_per_s: f64,
     rvel_deg_per_s: f64,
-    motion_at: Option<Instant>,
+    motion_at: Option<ControlTime>,
     motors_on: bool,
     motors_seq: u64,
     shutdown: bool,
@@ -37,9 +38,11 @@ pub struct PioneerHandle {
     thread: Option<JoinHandle<()>>,
     /// Why the thread ended on its own, once that was seen.
     death: Option<String>,
+    /// The driver's clock, which stamps requests.
+    clock: SharedClock,
 }
 
-/// How long the thread waits in the driver per loop.
+/// How long the thread waits in the driver per loop (control time).
 const LOOP: Duration = Duration::from_millis(20);
 
 impl PioneerHandle {
@@ -47,7 +50,16 @@ impl PioneerHandle {
     /// Only an invalid configuration fails here; watch the status for
     /// `link_up` and `last_error`.
     pub fn spawn(opener: Box<dyn LinkOpener>, cfg: &PioneerConfig) -> Result<Self, PioneerError> {
-        let driver = Pioneer::new(opener, cfg)?;
+        Self::spawn_with_clock(opener, cfg, Arc::new(SystemClock))
+    }
+
+    /// [`Self::spawn`], the driver on `clock` (see [`Pioneer::new_with_clock`]).
+    pub fn spawn_with_clock(
+        opener: Box<dyn LinkOpener>,
+        cfg: &PioneerConfig,
+        clock: SharedClock,
+    ) -> Result<Self, PioneerError> {
+        let driver = Pioneer::new_with_clock(opener, cfg, Arc::clone(&clock))?;
         let abort = driver.abort_flag();
         let (intent_tx, intent_rx) = watch::channel(Intent::default());
         let (status_tx, status_rx) = watch::channel(driver.status().clone());
@@ -64,6 +76,7 @@ impl PioneerHandle {
             abort,
             thread: Some(thread),
             death: None,
+            clock,
         })
     }
 
@@ -92,7 +105,7 @@ impl PioneerHandle {
     /// See [`Pioneer::set_motion`]: mm/s and deg/s, renewed at least every
     /// `setpoint_timeout_ms` or the robot stops.
     pub fn set_motion(&self, vel_mm_per_s: f64, rvel_deg_per_s: f64) {
-        let at = Instant::now();
+        let at = self.clock.now();
         self.intent.send_modify(|i| {
             i.vel_mm_per_s = vel_mm_per_s;
             i.rvel_deg_per_s = rvel_deg_per_s;

@@ -1,6 +1,6 @@
 //! What the driver knows about the robot, decoded from SIPs into units.
 
-use std::time::Instant;
+use crate::clock::ControlTime;
 
 use sf_shared::wire::{ControllerState, Pose2D, RobotStatus, Twist2D};
 
@@ -57,8 +57,8 @@ pub struct PioneerStatus {
     pub hardware_estops: u64,
     /// SIPs decoded since the driver was created.
     pub sips: u64,
-    /// When the last SIP arrived.
-    pub last_sip_at: Option<Instant>,
+    /// When the last SIP arrived, in the driver's control time.
+    pub last_sip_at: Option<ControlTime>,
     /// Sessions opened (1 after the first connect; more after reconnects).
     pub sessions: u64,
     /// Times a robot left open by an earlier client was closed and re-synced.

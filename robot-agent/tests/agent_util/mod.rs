@@ -2,6 +2,7 @@
 //! simulated Pioneer on a real pty (real ARCOS driver) and a real zenoh
 //! session on loopback; a scripted perception server that computes the
 //! target's range and bearing from the simulator's true pose.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 #![allow(dead_code)]
 
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,5 +1,6 @@
 //! Helpers shared by the `pioneer_*` integration tests: a simulated robot on
 //! a real pseudo-terminal and the real serial driver opening its slave side.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 #![allow(dead_code)]
 
 use std::path::Path;

@@ -6,7 +6,7 @@
 
 use std::io::Write as _;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context as _;
 
@@ -141,7 +141,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     use tokio::signal::unix::{signal, SignalKind};
     let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
     let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
-    let start = Instant::now();
+    let start = sf_shared::monotonic_now();
     let tick = if args.status_every.is_zero() {
         Duration::from_secs(3600)
     } else {

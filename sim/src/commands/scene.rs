@@ -561,6 +561,12 @@ pub struct SimRunArgs {
     /// while it waits, instead of running on the wall clock.
     #[arg(long, value_name = "TIMEOUT_S")]
     lock_step: Option<f64>,
+    /// Lock-step: virtual time runs this many times faster than the wall
+    /// between frames (the whole closed loop, simulated Pioneer, driver,
+    /// agent tick and cameras, runs on it; pauses are unchanged). 1: wall
+    /// pace between frames.
+    #[arg(long, default_value_t = 1.0, value_name = "N")]
+    time_scale: f64,
     /// Camera rate instead of the scenario's (lock-step runs take one
     /// server answer per frame, so fewer frames make shorter runs).
     #[arg(long)]
@@ -590,12 +596,12 @@ pub struct SimRunArgs {
 async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     use sf_shared::config::Validate as _;
     use std::sync::Arc;
-    use std::time::{Duration, Instant};
+    use std::time::Duration;
 
     use crate::clock::LockStepClock;
     use crate::frame_faults::CorruptFrames;
     use crate::scene::{LockStepGate, MeasuredLatency, Pacing, SimStereoSource, VirtualLatency};
-    use robot_agent::agent::{run_agent_with, AgentConfig, AgentOptions};
+    use robot_agent::agent::{run_agent_with, AgentConfig, AgentOptions, SharedClock, SystemClock};
     use robot_agent::capture::StereoSource;
     use robot_agent::pioneer::{PioneerHandle, SerialOpener};
     use sf_sim_pioneer::{PtySim, SimClock, SimConfig};
@@ -644,19 +650,35 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         args.extra_pause_ms == 0 || lock_step_timeout.is_some(),
         "--extra-pause-ms needs --lock-step"
     );
+    anyhow::ensure!(
+        args.time_scale.is_finite() && (1.0..=100.0).contains(&args.time_scale),
+        "--time-scale must be between 1 and 100, got {}",
+        args.time_scale
+    );
+    anyhow::ensure!(
+        args.time_scale == 1.0 || lock_step_timeout.is_some(),
+        "--time-scale needs --lock-step (real time is the wall clock)"
+    );
 
     // One clock for the simulated Pioneer, the agent and the cameras; only
     // lock-step pauses it (real time: the wall clock, as on a robot).
-    let started = Instant::now();
-    let clock = SimClock::new();
+    // Lock-step: the agent (its tick, its driver, its capture pacing) runs
+    // on that clock too, at its time scale; real time: the robot's clock.
+    let started = sf_shared::monotonic_now();
+    let clock = SimClock::with_time_scale(args.time_scale);
+    let agent_clock: SharedClock = match lock_step_timeout {
+        Some(_) => Arc::new(LockStepClock(clock.clone())),
+        None => Arc::new(SystemClock),
+    };
     let sim = PtySim::spawn_with_clock(SimConfig::default(), None, clock.clone())
         .context("starting the simulated Pioneer on a pty")?;
     cfg.pioneer.port = sim.slave_path().to_path_buf();
-    let handle = PioneerHandle::spawn(
+    let handle = PioneerHandle::spawn_with_clock(
         Box::new(SerialOpener {
             path: cfg.pioneer.port.clone(),
         }),
         &cfg.pioneer,
+        Arc::clone(&agent_clock),
     )
     .with_context(|| {
         format!(
@@ -717,7 +739,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
             options.on_estimate_applied = Some(Box::new(move |capture_ns| {
                 answer.answered(capture_ns);
             }));
-            options.clock = std::sync::Arc::new(LockStepClock(clock.clone()));
+            options.clock = Arc::clone(&agent_clock);
             options.stop_when_capture_ends = true;
             options.lossless_frames = true;
             Pacing::LockStep(gate)
@@ -771,7 +793,10 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         run_s,
         world.scenario().frame_rate_hz,
         if lock_step_timeout.is_some() {
-            format!("lock-step, {latency_label}")
+            format!(
+                "lock-step at time scale {}, {latency_label}",
+                args.time_scale
+            )
         } else {
             "real time".to_string()
         },
@@ -857,7 +882,7 @@ async fn wait_for_frame_subscriber(
         .declare_publisher(key.to_string())
         .await
         .map_err(|e| anyhow::anyhow!("declaring a publisher on {key}: {e}"))?;
-    let started = std::time::Instant::now();
+    let started = sf_shared::monotonic_now();
     loop {
         let matching = publisher
             .matching_status()

@@ -397,13 +397,14 @@ impl SimStereoSource {
         let period_s = self.world.scenario().frame_period_s();
         match &self.pacing {
             Pacing::RealTime => {
-                let start = *self.start.get_or_insert_with(Instant::now);
+                // Real time is the wall clock, as on a robot's webcams.
+                let start = *self.start.get_or_insert_with(sf_shared::monotonic_now);
                 // A consumer that falls behind misses frames, as with webcams
                 // (the newest frame whose time has come is the one taken).
                 let due = (start.elapsed().as_secs_f64() / period_s).floor() as u64;
                 let frame = self.next_frame.max(due);
                 let at = start + Duration::from_secs_f64(frame as f64 * period_s);
-                if let Some(wait) = at.checked_duration_since(Instant::now()) {
+                if let Some(wait) = at.checked_duration_since(sf_shared::monotonic_now()) {
                     std::thread::sleep(wait);
                 }
                 (frame, frame as f64 * period_s)

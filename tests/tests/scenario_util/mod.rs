@@ -11,6 +11,7 @@
 //! people wait with it, so the report does not depend on the CPU's speed
 //! (docs/simulation.md). Skips loudly without the model or the binaries.
 
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 #![allow(dead_code)] // each test file uses part of it
 
 use std::collections::BTreeMap;
@@ -31,6 +32,12 @@ use sf_sim::scene::Scenario;
 /// estimate is never older than one period (0.2 s, under the controller's
 /// 0.25 s slow-down age).
 pub const LOCK_STEP_RATE_HZ: f64 = 5.0;
+
+/// How many times faster than the wall virtual time runs between frames in
+/// the lock-step runs (`sf-sim run --time-scale`): the whole closed loop
+/// (simulated Pioneer, driver, agent tick, cameras, people) runs on that
+/// clock, so the run is the same; only the wall time between frames shrinks.
+pub const LOCK_STEP_TIME_SCALE: f64 = 4.0;
 
 /// Wall seconds a lock-step frame may wait for its estimate.
 pub const LOCK_STEP_TIMEOUT_S: f64 = 10.0;
@@ -93,6 +100,8 @@ pub struct RunOptions {
     pub tag: &'static str,
     /// Lock-step: `--virtual-latency-ms` (`None`: the server's measured time).
     pub virtual_latency_ms: Option<f64>,
+    /// Lock-step: `--time-scale`.
+    pub time_scale: f64,
 }
 
 impl RunOptions {
@@ -107,6 +116,7 @@ impl RunOptions {
             kill_after: None,
             tag: "",
             virtual_latency_ms: Some(LOCK_STEP_LATENCY_MS),
+            time_scale: time_scale_from_env(),
         }
     }
 
@@ -117,6 +127,15 @@ impl RunOptions {
             ..Self::lock_step()
         }
     }
+}
+
+/// [`LOCK_STEP_TIME_SCALE`], or `SF_TIME_SCALE` where set (to compare a
+/// run at scale 1 with the default).
+fn time_scale_from_env() -> f64 {
+    std::env::var("SF_TIME_SCALE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(LOCK_STEP_TIME_SCALE)
 }
 
 /// The newest counters of every node seen on `follow/<robot>/telemetry/*`,
@@ -357,7 +376,9 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
             .arg("--lock-step")
             .arg(options.lock_step_timeout_s.to_string())
             .arg("--frame-rate-hz")
-            .arg(LOCK_STEP_RATE_HZ.to_string());
+            .arg(LOCK_STEP_RATE_HZ.to_string())
+            .arg("--time-scale")
+            .arg(options.time_scale.to_string());
         command.arg("--virtual-latency-ms").arg(
             options
                 .virtual_latency_ms
@@ -412,9 +433,9 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
         "scenario {name}{} ({}): {:.0} s wall\n{}",
         options.tag,
         if options.lock_step {
-            "lock-step"
+            format!("lock-step, time scale {}", options.time_scale)
         } else {
-            "real time"
+            "real time".to_string()
         },
         wall_s,
         report.summary()

@@ -12,16 +12,25 @@
 //!   offset is a step of the wall clock, and a step back is reported so the
 //!   controller can stop instead of trusting stamps from before it.
 //!
-//! [`Clock`] is the trait the agent takes its time from; [`SystemClock`] is
-//! the robot's. A lock-step simulation implements it on its virtual clock
+//! [`Clock`] is the trait the agent takes its time from: the controller,
+//! the Pioneer driver (its reads, timeouts, command cadence and sleeps), the
+//! capture pacing, the agent tick and the status and telemetry stamps all
+//! read it, and every wait goes through it ([`Clock::sleep_until`],
+//! [`Clock::wall_span`]). [`SystemClock`] is the robot's. A lock-step
+//! simulation implements it on its virtual clock
 //! (`sf_sim::clock::LockStepClock`): control and wall time are then both the
 //! simulation's virtual time (the time the simulated Pioneer moves in and the
-//! simulated cameras stamp frames with). Tests inject a wall clock that steps
-//! ([`WallStep`]).
+//! simulated cameras stamp frames with), which may run faster than the wall
+//! and stands still while a frame is in the perception server. Tests inject
+//! a wall clock that steps ([`WallStep`]).
+//!
+//! This module is one of the few places allowed to read `Instant::now` and
+//! `SystemTime::now` (clippy.toml bans them elsewhere).
 
+use std::ops::{Add, AddAssign};
 use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, OnceLock};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use sf_shared::unix_time_ns;
 
@@ -29,13 +38,65 @@ use sf_shared::unix_time_ns;
 /// "0" (a field never set) never looks recent to the controller.
 const CONTROL_BASE_NS: u64 = 1_000_000_000_000;
 
+/// How often a sleeper looks again while control time stands still.
+const PAUSED_POLL: Duration = Duration::from_millis(2);
+
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the robot's clock is the one reader of the monotonic clock in the agent"
+)]
+fn system_instant() -> Instant {
+    Instant::now()
+}
+
 fn origin() -> Instant {
     static ORIGIN: OnceLock<Instant> = OnceLock::new();
-    *ORIGIN.get_or_init(Instant::now)
+    *ORIGIN.get_or_init(system_instant)
 }
 
 fn ns_u64(ns: u128) -> u64 {
     u64::try_from(ns).unwrap_or(u64::MAX)
+}
+
+/// An instant of control time (monotonic; virtual in a simulation), what
+/// the driver and the loops keep instead of [`Instant`]: ns on the clock's
+/// own scale, comparable only with instants of the same clock.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ControlTime(u64);
+
+impl ControlTime {
+    /// The instant `ns` nanoseconds into the clock's scale.
+    pub const fn from_ns(ns: u64) -> Self {
+        Self(ns)
+    }
+
+    /// Nanoseconds on the clock's scale (what `control_ns` stamps are).
+    pub const fn as_ns(self) -> u64 {
+        self.0
+    }
+
+    /// Time from `earlier` to `self`; zero when `earlier` is later.
+    pub fn saturating_duration_since(self, earlier: Self) -> Duration {
+        Duration::from_nanos(self.0.saturating_sub(earlier.0))
+    }
+
+    /// The instant `span` after `self`, saturating.
+    pub fn saturating_add(self, span: Duration) -> Self {
+        Self(self.0.saturating_add(ns_u64(span.as_nanos())))
+    }
+}
+
+impl Add<Duration> for ControlTime {
+    type Output = Self;
+    fn add(self, span: Duration) -> Self {
+        self.saturating_add(span)
+    }
+}
+
+impl AddAssign<Duration> for ControlTime {
+    fn add_assign(&mut self, span: Duration) {
+        *self = self.saturating_add(span);
+    }
 }
 
 /// An injectable step of the wall clock (what NTP does to a robot): the
@@ -61,15 +122,14 @@ impl WallStep {
     }
 }
 
-/// Where the agent's time comes from.
+/// Where the agent's time comes from, and how it waits.
 pub trait Clock: Send + Sync + std::fmt::Debug {
-    /// Control time of the past instant `at` (when a SIP arrived, say), ns:
-    /// monotonic; virtual in a simulation.
-    fn control_ns_of(&self, at: Instant) -> u64;
+    /// Control time now: monotonic; virtual in a simulation.
+    fn now(&self) -> ControlTime;
 
     /// Control time now, ns.
     fn control_ns(&self) -> u64 {
-        self.control_ns_of(Instant::now())
+        self.now().as_ns()
     }
 
     /// Wall time now, ns since the epoch: what frames and statuses are
@@ -82,36 +142,116 @@ pub trait Clock: Send + Sync + std::fmt::Debug {
     fn command_wall_ns(&self) -> u64 {
         self.wall_ns()
     }
+
+    /// How long `span` of control time lasts on the wall clock while this
+    /// clock runs: the timeout of a blocking read that waits for a control
+    /// time, the period of an async timer. The robot's clock: `span`.
+    fn wall_span(&self, span: Duration) -> Duration {
+        span
+    }
+
+    /// Whether control time stands still now (a lock-step simulation
+    /// waiting for the perception server); loops that wait for a control
+    /// time return to their caller instead of waiting through it.
+    fn is_paused(&self) -> bool {
+        false
+    }
+
+    /// Blocks until control time reaches `until`.
+    fn sleep_until(&self, until: ControlTime) {
+        loop {
+            let now = self.now();
+            if now >= until {
+                return;
+            }
+            let wait = if self.is_paused() {
+                PAUSED_POLL
+            } else {
+                self.wall_span(until.saturating_duration_since(now))
+                    .max(Duration::from_micros(50))
+            };
+            std::thread::sleep(wait);
+        }
+    }
+
+    /// Blocks for `span` of control time.
+    fn sleep(&self, span: Duration) {
+        self.sleep_until(self.now() + span);
+    }
 }
 
-/// Control time on the process's monotonic clock, from [`Instant`].
-fn monotonic_ns_of(at: Instant) -> u64 {
-    CONTROL_BASE_NS.saturating_add(ns_u64(at.saturating_duration_since(origin()).as_nanos()))
+/// Control time on the process's monotonic clock.
+fn monotonic_now() -> ControlTime {
+    ControlTime(
+        CONTROL_BASE_NS.saturating_add(ns_u64(
+            system_instant()
+                .saturating_duration_since(origin())
+                .as_nanos(),
+        )),
+    )
 }
 
 /// The robot's clock: wall time from the system clock, control time from
-/// [`Instant`].
+/// the monotonic clock ([`Instant`]).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SystemClock;
 
 impl Clock for SystemClock {
-    fn control_ns_of(&self, at: Instant) -> u64 {
-        monotonic_ns_of(at)
+    fn now(&self) -> ControlTime {
+        monotonic_now()
     }
 
     fn wall_ns(&self) -> u64 {
         unix_time_ns()
     }
+
+    fn sleep_until(&self, until: ControlTime) {
+        let now = monotonic_now();
+        std::thread::sleep(until.saturating_duration_since(now));
+    }
 }
 
 /// [`SystemClock`] with an injected, steppable wall clock (tests).
 impl Clock for WallStep {
-    fn control_ns_of(&self, at: Instant) -> u64 {
-        monotonic_ns_of(at)
+    fn now(&self) -> ControlTime {
+        monotonic_now()
     }
 
     fn wall_ns(&self) -> u64 {
         self.now_ns()
+    }
+}
+
+/// A clock that only moves when told to or slept on: sleeping on it jumps
+/// to the end of the sleep at once. Tests of loops that wait on a [`Clock`]
+/// (capture pacing, say) run on it without sleeping. Wall time is control
+/// time.
+#[derive(Debug, Default)]
+pub struct ManualClock(std::sync::atomic::AtomicU64);
+
+impl ManualClock {
+    /// A clock standing at control time `ns`.
+    pub fn starting_at(ns: u64) -> Self {
+        Self(std::sync::atomic::AtomicU64::new(ns))
+    }
+
+    /// Moves the clock on by `span`.
+    pub fn advance(&self, span: Duration) {
+        self.0.fetch_add(ns_u64(span.as_nanos()), Ordering::SeqCst);
+    }
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> ControlTime {
+        ControlTime(self.0.load(Ordering::SeqCst))
+    }
+
+    fn wall_ns(&self) -> u64 {
+        self.0.load(Ordering::SeqCst)
+    }
+
+    fn sleep_until(&self, until: ControlTime) {
+        self.0.fetch_max(until.0, Ordering::SeqCst);
     }
 }
 
@@ -185,6 +325,10 @@ impl WallOffset {
 }
 
 #[cfg(test)]
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the tests compare with the system clock"
+)]
 mod tests {
     use super::*;
     use std::time::Duration;
@@ -193,12 +337,35 @@ mod tests {
     fn control_time_is_monotonic_and_wall_stamps_are_unix_time() {
         let wall = SystemClock;
         assert!(wall.wall_ns().abs_diff(unix_time_ns()) < 1_000_000_000);
-        let earlier = Instant::now();
-        let then = wall.control_ns_of(earlier);
-        std::thread::sleep(Duration::from_millis(20));
-        let now = wall.control_ns();
-        assert!(now - then >= 20_000_000, "{now} - {then}");
-        assert!(then >= CONTROL_BASE_NS);
+        let then = wall.now();
+        wall.sleep(Duration::from_millis(20));
+        let now = wall.now();
+        assert!(
+            now.saturating_duration_since(then) >= Duration::from_millis(20),
+            "{now:?} - {then:?}"
+        );
+        assert!(then.as_ns() >= CONTROL_BASE_NS);
+        assert_eq!(
+            then + Duration::from_millis(5),
+            ControlTime(then.0 + 5_000_000)
+        );
+        assert_eq!(then.saturating_duration_since(now), Duration::ZERO);
+    }
+
+    #[test]
+    fn a_manual_clock_moves_only_when_advanced_or_slept_on() {
+        let clock = ManualClock::starting_at(CONTROL_BASE_NS);
+        let t0 = clock.now();
+        assert_eq!(clock.now(), t0);
+        clock.advance(Duration::from_millis(30));
+        clock.sleep(Duration::from_secs(3600));
+        assert_eq!(
+            clock.now().saturating_duration_since(t0),
+            Duration::from_millis(3_600_030)
+        );
+        // A sleep into the past does not move it back.
+        clock.sleep_until(t0);
+        assert_eq!(clock.wall_ns(), t0.as_ns() + 3_600_030_000_000);
     }
 
     #[test]

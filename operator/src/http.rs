@@ -8,8 +8,6 @@
 //! POST /api/enrol        {"run_id": "R", "frame_sequence": S, "person_index": I}: enrol whom the page showed, from that frame
 //! ```
 
-use std::time::Instant;
-
 use axum::extract::State;
 use axum::http::{header, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
@@ -39,7 +37,7 @@ async fn page() -> Html<&'static str> {
 }
 
 async fn state(State(shared): State<Shared>) -> Response {
-    let snapshot = shared.lock().snapshot(Instant::now());
+    let snapshot = shared.lock().snapshot(sf_shared::monotonic_now());
     ([(header::CACHE_CONTROL, "no-store")], Json(snapshot)).into_response()
 }
 

@@ -210,19 +210,19 @@ pub async fn run(
             sample = target.recv_async() => {
                 let Ok(sample) = sample else { break };
                 if let Ok(estimate) = wire::decode::<TargetEstimate>(&sample.payload().to_bytes()) {
-                    live.on_target(estimate, Instant::now());
+                    live.on_target(estimate, sf_shared::monotonic_now());
                 }
             }
             sample = status.recv_async() => {
                 let Ok(sample) = sample else { break };
                 if let Ok(s) = wire::decode::<RobotStatus>(&sample.payload().to_bytes()) {
-                    live.on_status(s, Instant::now());
+                    live.on_status(s, sf_shared::monotonic_now());
                 }
             }
             sample = people_sub.recv_async() => {
                 let Ok(sample) = sample else { break };
                 match people::decode(&sample.payload().to_bytes()) {
-                    Ok(frame) => live.on_people(frame, Instant::now()),
+                    Ok(frame) => live.on_people(frame, sf_shared::monotonic_now()),
                     Err(err) => tracing::debug!("people payload refused: {err}"),
                 }
             }

@@ -14,7 +14,7 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context as _;
 use clap::Parser;
@@ -105,7 +105,10 @@ async fn main() -> anyhow::Result<()> {
         .await
         .with_context(|| format!("declaring {telemetry_key}"))?;
     let shared = Shared {
-        state: Arc::new(Mutex::new(ConsoleState::new(&args.robot, Instant::now()))),
+        state: Arc::new(Mutex::new(ConsoleState::new(
+            &args.robot,
+            sf_shared::monotonic_now(),
+        ))),
         commands: Arc::new(tokio::sync::Mutex::new(commands)),
         keys: keys.clone(),
         operator: args.operator.clone(),

@@ -292,6 +292,7 @@ pub fn action_name(action: &CommandAction) -> &'static str {
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 mod tests {
     use super::*;
     use sf_shared::people::PersonView;

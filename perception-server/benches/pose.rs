@@ -15,6 +15,7 @@
 //!
 //! Numbers are medians over the iterations; `ratio` is reference / ours
 //! (above 1: ours is faster).
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -2,6 +2,7 @@
 //! every range in the limits, stays inside the image, snaps to the input
 //! step at the full frame's scale) and, with the model installed, that the
 //! crop finds the same person at the same place as the full frame.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod common_scene;
 

@@ -6,6 +6,7 @@
 //! left capture time and the range stays within 3 %; the same frames with
 //! the skew hidden (equal stamps) measure the walk as range. Needs
 //! `bash deploy/setup.sh`.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod common_scene;
 

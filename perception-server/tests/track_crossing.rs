@@ -6,6 +6,7 @@
 //! the estimate coasts while the target is hidden, the state says so, no
 //! tracked estimate ever jumps to the crossing person, and the track comes
 //! back to the target. Needs `bash deploy/setup.sh`.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod common_scene;
 

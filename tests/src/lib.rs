@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 pub use sf_shared::test_support::{
     missing_files, require_file, require_inputs, workspace_root, SETUP,

@@ -17,6 +17,7 @@
 //! be triggered from outside. Needs the workspace binaries
 //! (`cargo build --workspace --bins`); the server part also the model
 //! (`bash deploy/setup.sh`).
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

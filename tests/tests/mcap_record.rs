@@ -12,6 +12,7 @@
 //! `operator-console` declares), and decodes a message of each schema
 //! (protobuf against the FileDescriptorSet in the file, JSON against the
 //! fields its schema names).
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{BufRead, BufReader};

@@ -20,6 +20,7 @@
 //!
 //! Needs `bash deploy/setup.sh` (model, ONNX Runtime, images) and the
 //! workspace binaries (`cargo build --workspace --bins`).
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

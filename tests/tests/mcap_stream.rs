@@ -7,6 +7,7 @@
 //! `/proc/<pid>/status` (`VmHWM`, the high-water mark) while it runs.
 //!
 //! Needs the workspace binaries (`cargo build --workspace --bins`); no model.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::io::Read as _;
 use std::path::Path;

@@ -16,6 +16,7 @@
 //!    zero within 0.5 s, latched.
 //!
 //! Skips loudly without the model, the binaries or chromium.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -13,6 +13,7 @@
 //!
 //! Needs `bash deploy/setup.sh` (model, ONNX Runtime, opencv-doc) and the
 //! workspace binaries.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::time::{Duration, Instant};
 

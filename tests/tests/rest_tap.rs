@@ -16,10 +16,7 @@
 //! magic), exactly as docs/taps.md says. The HTTP client is a few lines of
 //! HTTP/1.1 over a TCP socket, chunked transfer decoding included, so the test
 //! needs no curl.
-#![allow(
-    clippy::disallowed_methods,
-    reason = "test code measures wall time"
-)]
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read, Write};

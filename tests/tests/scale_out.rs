@@ -8,6 +8,7 @@
 //! the owner `assignment::assign` names; when one server's session closes,
 //! the survivor must take over every robot, and the test prints how long
 //! that took.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::{Arc, Mutex};

@@ -20,6 +20,7 @@
 //! generous 10 s for the survivor's first estimate of each moved robot.
 //!
 //! Needs `bash deploy/setup.sh` and the workspace binaries.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

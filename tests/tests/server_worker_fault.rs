@@ -10,6 +10,7 @@
 //!
 //! Needs `bash deploy/setup.sh` (the server loads the model at start) and
 //! the workspace binaries (`cargo build --workspace --bins`).
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::process::ExitStatus;
 use std::sync::atomic::{AtomicBool, Ordering};

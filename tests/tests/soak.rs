@@ -41,6 +41,7 @@
 //! `SF_SOAK_S` sets the run's length (default 150 s, the CI run, about 3
 //! minutes with setup); the documented long run is `SF_SOAK_S=1800`
 //! (docs/deploy.md, "Soak"). Skips loudly without the model or the binaries.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -10,6 +10,7 @@
 //! must not be able to spoof targets, and a client without a certificate must
 //! not even connect. Only the paths and the port of the shipped files are
 //! replaced, so this tests the files operators deploy.
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

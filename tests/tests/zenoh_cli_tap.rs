@@ -15,10 +15,7 @@
 //! sizes, never image bytes); the binary streams must not print at all (the
 //! JSON decoder refuses them), and every node's liveliness token must show as
 //! ALIVE, then DROPPED when the node goes.
-#![allow(
-    clippy::disallowed_methods,
-    reason = "test code measures wall time"
-)]
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};

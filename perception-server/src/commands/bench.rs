@@ -27,7 +27,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use opencv::core::{Mat, Scalar, Size};
@@ -253,10 +253,7 @@ fn scenario_set(rig: &PinholeRig) -> Result<(FrameSet, PersonCrop, Scene)> {
 }
 
 fn frame_of(pair: &Pair, sequence: u64, rig: &PinholeRig) -> StereoFrame {
-    let now_ns = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0);
+    let now_ns = sf_shared::unix_time_ns();
     StereoFrame {
         robot_id: "bench".into(),
         run_id: 1,
@@ -430,7 +427,7 @@ fn process_pair(
     frame: &StereoFrame,
 ) -> Result<sf_shared::wire::TargetEstimate> {
     perception.set_strategy(way.strategy());
-    let start = Instant::now();
+    let start = sf_shared::monotonic_now();
     Ok(perception.process(robot, frame, start)?)
 }
 
@@ -473,7 +470,7 @@ fn run_ours(
             ] {
                 sequence += 1;
                 let frame = frame_of(pair, sequence, &rig);
-                let start = Instant::now();
+                let start = sf_shared::monotonic_now();
                 let estimate = process_pair(perception, way, robot, &frame)?;
                 samples.push(&estimate.timings, start.elapsed().as_secs_f64() * 1e3);
             }
@@ -485,7 +482,7 @@ fn run_ours(
                     .last_estimate
                     .as_ref()
                     .is_some_and(|e| e.state == TrackState::Tracking);
-                let start = Instant::now();
+                let start = sf_shared::monotonic_now();
                 let estimate = process_pair(perception, Way::Tracking, robot, &frame)?;
                 let wall = start.elapsed().as_secs_f64() * 1e3;
                 if !tracked {
@@ -645,10 +642,7 @@ struct TempDir(PathBuf);
 
 impl TempDir {
     fn new() -> Result<Self> {
-        let nanos = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
+        let nanos = sf_shared::unix_time_ns();
         let path = std::env::temp_dir().join(format!("sf-bench-{}-{nanos}", std::process::id()));
         std::fs::create_dir_all(&path).with_context(|| format!("creating {}", path.display()))?;
         Ok(Self(path))
@@ -1152,7 +1146,7 @@ fn preview_cost(
         let mut draw_only = Vec::new();
         let mut bytes = 0;
         for _ in 0..REPEATS {
-            let start = Instant::now();
+            let start = sf_shared::monotonic_now();
             let drawn = preview::draw(image, &limbs, &scene)?;
             draw_only.push(start.elapsed().as_secs_f64() * 1e3);
             bytes = encode_jpeg(&drawn, preview::JPEG_QUALITY)?.len();
@@ -1210,10 +1204,10 @@ fn input_size_table(
         let mut errors = Vec::new();
         for (z, at, l, r) in &rendered {
             let _ = pose.detect(l)?; // warm
-            let start = Instant::now();
+            let start = sf_shared::monotonic_now();
             let ld = pose.detect(l)?;
             times.push(start.elapsed().as_secs_f64() * 1e3);
-            let start = Instant::now();
+            let start = sf_shared::monotonic_now();
             let rd = pose.detect(r)?;
             times.push(start.elapsed().as_secs_f64() * 1e3);
             let li = target_person(&ld.people, Some(expected_column_px(rig, *at, View::Left)));
@@ -1278,13 +1272,13 @@ fn latency(rig: &PinholeRig, pair: &Pair, frames: usize) -> Result<()> {
         let (tx, mut rx) = tokio::sync::mpsc::channel(frames_out + 16);
         let receiver = tokio::spawn(async move {
             while let Ok(sample) = subscriber.recv_async().await {
-                let received = Instant::now();
+                let received = sf_shared::monotonic_now();
                 let bytes = sample.payload().to_bytes();
                 let frame: StereoFrame = match wire::decode(&bytes) {
                     Ok(f) => f,
                     Err(_) => continue,
                 };
-                let transport_done = Instant::now();
+                let transport_done = sf_shared::monotonic_now();
                 if let StereoImages::Pair {
                     left_jpeg,
                     right_jpeg,
@@ -1293,7 +1287,7 @@ fn latency(rig: &PinholeRig, pair: &Pair, frames: usize) -> Result<()> {
                     let _ = decode_jpeg(left_jpeg, View::Left, frame.sequence);
                     let _ = decode_jpeg(right_jpeg, View::Right, frame.sequence);
                 }
-                let done = Instant::now();
+                let done = sf_shared::monotonic_now();
                 if tx
                     .send((frame.sequence, received, transport_done, done))
                     .await
@@ -1306,7 +1300,7 @@ fn latency(rig: &PinholeRig, pair: &Pair, frames: usize) -> Result<()> {
         let mut sent = BTreeMap::new();
         let mut agent_ms = Vec::new();
         for sequence in 1..=frames_out as u64 {
-            let start = Instant::now();
+            let start = sf_shared::monotonic_now();
             let mut frame = template.clone();
             frame.sequence = sequence;
             let payload = wire::encode(&frame);

@@ -32,7 +32,7 @@ impl Progress {
     pub fn new(command: &'static str) -> Self {
         Self {
             command,
-            start: Instant::now(),
+            start: sf_shared::monotonic_now(),
             last_tick: None,
             terminal: std::io::stderr().is_terminal(),
             open_line: false,
@@ -61,13 +61,13 @@ impl Progress {
             self.open_line = false;
         }
         let _ = writeln!(err, "{line}");
-        self.last_tick = Some(Instant::now());
+        self.last_tick = Some(sf_shared::monotonic_now());
     }
 
     /// How far a step is; printed only when [`Self::EVERY`] has passed
     /// since the last line (`what` is not even formatted otherwise).
     pub fn tick<D: Display>(&mut self, what: impl FnOnce() -> D) {
-        let now = Instant::now();
+        let now = sf_shared::monotonic_now();
         if self
             .last_tick
             .is_some_and(|t| now.duration_since(t) < Self::EVERY)
@@ -97,6 +97,7 @@ impl Drop for Progress {
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 mod tests {
     use super::*;
 

@@ -11,7 +11,7 @@
 //! serves them live, so the recording opens with deploy/foxglove/layout.json.
 
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{anyhow, Context as _};
 use sf_shared::config::ZenohSettings;
@@ -162,7 +162,7 @@ async fn record(args: Args) -> anyhow::Result<()> {
 
     let deadline = args
         .duration
-        .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
+        .map(|s| sf_shared::monotonic_now() + Duration::from_secs_f64(s.max(0.0)));
     let shutdown = super::run::shutdown_signal();
     tokio::pin!(shutdown);
     let (mut recorded, mut skipped) = (0u64, 0u64);
@@ -172,7 +172,7 @@ async fn record(args: Args) -> anyhow::Result<()> {
             break;
         }
         let wait = deadline.map_or(Duration::from_secs(3600), |d| {
-            d.saturating_duration_since(Instant::now())
+            d.saturating_duration_since(sf_shared::monotonic_now())
         });
         let sample = tokio::select! {
             sample = rx.recv() => match sample { Some(s) => s, None => break },

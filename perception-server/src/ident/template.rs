@@ -18,7 +18,6 @@
 //! ```
 
 use std::path::Path;
-use std::time::{SystemTime, UNIX_EPOCH};
 
 use opencv::core::Mat;
 use opencv::prelude::*;
@@ -100,10 +99,7 @@ pub struct Enrolment {
 impl Template {
     /// A new template from a descriptor made with `config`.
     pub fn new(descriptor: Descriptor, config: IdentConfig, source: TemplateSource) -> Self {
-        let created_unix_s = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
+        let created_unix_s = sf_shared::unix_time_ns() / 1_000_000_000;
         Self {
             format: TEMPLATE_FORMAT.to_string(),
             version: TEMPLATE_VERSION,

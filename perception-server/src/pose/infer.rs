@@ -17,7 +17,6 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, PoisonError};
-use std::time::Instant;
 
 use opencv::core::{Mat, Size, CV_8UC3};
 use opencv::prelude::*;
@@ -386,11 +385,11 @@ impl PoseNet {
     /// The results stay in `self` until the next call: read them with
     /// [`PoseNet::maps`] and [`PoseNet::to_image_pixels`].
     pub fn run(&mut self, images: &[&Mat]) -> Result<InferTiming, InferError> {
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         self.preprocess(images)?;
-        let preprocessed = Instant::now();
+        let preprocessed = sf_shared::monotonic_now();
         self.infer()?;
-        let done = Instant::now();
+        let done = sf_shared::monotonic_now();
         Ok(InferTiming {
             preprocess_ms: ms(preprocessed - start),
             inference_ms: ms(done - preprocessed),

@@ -6,8 +6,6 @@
 //! network as one batch of two ([`PosePipeline::detect_pair`]). Stage times
 //! are measured for the benchmark and the `detect` command.
 
-use std::time::Instant;
-
 use opencv::core::Mat;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -133,9 +131,9 @@ impl PosePipeline {
         if images.is_empty() {
             return Ok(Vec::new());
         }
-        let start = Instant::now();
+        let start = sf_shared::monotonic_now();
         let infer = self.net.run(images)?;
-        let decode_start = Instant::now();
+        let decode_start = sf_shared::monotonic_now();
         let layout = &self.net.description().layout;
         let mut detections = Vec::with_capacity(images.len());
         for (index, image) in images.iter().enumerate() {
@@ -151,7 +149,7 @@ impl PosePipeline {
                 timing: StageTiming::default(),
             });
         }
-        let end = Instant::now();
+        let end = sf_shared::monotonic_now();
         let timing = StageTiming {
             preprocess_ms: infer.preprocess_ms,
             inference_ms: infer.inference_ms,

@@ -267,7 +267,7 @@ pub fn replay<W: Write + Seek>(
         max_robots: options.config.server.max_robots,
         ..PairerConfig::default()
     });
-    let start = Instant::now();
+    let start = sf_shared::monotonic_now();
     let mut pacer = Pacer::default();
     let (mut messages, mut frames, mut pairs) = (0u64, 0u64, 0u64);
     let mut entries = input.entries()?;
@@ -291,8 +291,8 @@ pub fn replay<W: Write + Seek>(
                     continue;
                 };
                 if options.speed == Speed::Recorded {
-                    let due = pacer.due(log_ns, Instant::now());
-                    std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                    let due = pacer.due(log_ns, sf_shared::monotonic_now());
+                    std::thread::sleep(due.saturating_duration_since(sf_shared::monotonic_now()));
                 }
                 pairs += 1;
                 process(perception, &mut replayer, output, &pair, log_ns)?;
@@ -373,7 +373,7 @@ fn process<W: Write + Seek>(
     log_ns: u64,
 ) -> Result<(), RecordingError> {
     let robot = replayer.robot(&pair.robot_id);
-    match perception.process(&mut robot.state, pair, Instant::now()) {
+    match perception.process(&mut robot.state, pair, sf_shared::monotonic_now()) {
         Ok(estimate) => {
             if let StereoImages::Pair { left_jpeg, .. } = &pair.images {
                 robot.state.shown.push(ShownFrame {
@@ -399,6 +399,7 @@ fn process<W: Write + Seek>(
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 mod tests {
     use super::*;
 

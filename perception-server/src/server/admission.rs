@@ -122,6 +122,7 @@ impl Admission {
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 mod tests {
     use super::*;
 

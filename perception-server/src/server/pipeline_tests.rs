@@ -3,10 +3,7 @@
 //! known ranges are drawn into both views (a shirt and trousers over the
 //! regions identification describes) and their projected keypoints are
 //! what the detector reports for those images.
-#![allow(
-    clippy::disallowed_methods,
-    reason = "test code measures wall time"
-)]
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::time::Instant;
 

@@ -140,7 +140,7 @@ struct InboxState {
 impl InboxState {
     /// Notes activity of `robot`; false when there is no room for it.
     fn admit(&mut self, robot: &str) -> bool {
-        match self.admission.admit(robot, Instant::now()) {
+        match self.admission.admit(robot, sf_shared::monotonic_now()) {
             Admit::Known | Admit::New => true,
             Admit::Replacing(idle) => {
                 self.forget(idle);
@@ -164,7 +164,7 @@ impl InboxState {
 
     /// Evicts the robots idle `[server] robot_idle_s` or longer.
     fn sweep_idle(&mut self) {
-        for robot in self.admission.sweep(Instant::now()) {
+        for robot in self.admission.sweep(sf_shared::monotonic_now()) {
             self.forget(robot);
         }
     }
@@ -211,7 +211,7 @@ impl Inbox {
     fn stalled(&self, stall: Duration) -> Option<Duration> {
         let oldest = self.lock().oldest_waiting()?;
         let progress = self.epoch + Duration::from_millis(self.progress_ms.load(Ordering::Relaxed));
-        let now = Instant::now();
+        let now = sf_shared::monotonic_now();
         let idle = now.saturating_duration_since(progress);
         (now.saturating_duration_since(oldest) >= stall && idle >= stall).then_some(idle)
     }
@@ -258,7 +258,7 @@ impl Inbox {
         let Some(pair) = state.pairer.accept(frame) else {
             return;
         };
-        let now = Instant::now();
+        let now = sf_shared::monotonic_now();
         let waiting_since = state.newest.get(&robot).map(|(_, _, since)| *since);
         if waiting_since.is_some() {
             state.count(&robot, "frames_superseded");
@@ -555,7 +555,7 @@ impl Worker {
                     return Work::Frame(robot, Box::new(frame), received);
                 }
             }
-            let now = Instant::now();
+            let now = sf_shared::monotonic_now();
             if now >= deadline {
                 return Work::Idle;
             }
@@ -606,7 +606,7 @@ impl Worker {
 
     fn run(mut self) {
         let period = Duration::from_secs_f64(self.config.server.telemetry_period_s);
-        let mut next_tick = Instant::now() + period;
+        let mut next_tick = sf_shared::monotonic_now() + period;
         while !self.inbox.stop.load(Ordering::Relaxed) {
             self.inbox.mark_progress();
             self.reconcile();
@@ -616,11 +616,11 @@ impl Worker {
                 Work::Enrol(request) => self.enrol(request),
                 Work::Idle => {}
             }
-            if Instant::now() >= next_tick {
+            if sf_shared::monotonic_now() >= next_tick {
                 self.inbox.lock().sweep_idle();
                 self.drop_evicted();
                 self.publish_telemetry(period);
-                next_tick = Instant::now() + period;
+                next_tick = sf_shared::monotonic_now() + period;
             }
         }
     }
@@ -657,8 +657,8 @@ impl Worker {
                 // Drawn only when one is due: off the preview interval it
                 // costs one clock read.
                 if let Some(publisher) = served.preview.as_mut() {
-                    if publisher.due(Instant::now()) {
-                        let start = Instant::now();
+                    if publisher.due(sf_shared::monotonic_now()) {
+                        let start = sf_shared::monotonic_now();
                         let jpeg = served.state.last_left.as_ref().map(|(sequence, image)| {
                             preview::render_jpeg(
                                 image,
@@ -841,7 +841,7 @@ fn publish_people(perception: &mut Perception, served: &mut ServedRobot, shown: 
     let people: &[crate::pose::Person] = match state.template.as_ref() {
         Some(_) => &state.last_people,
         None => {
-            let now = Instant::now();
+            let now = sf_shared::monotonic_now();
             if served
                 .people_detected_at
                 .is_some_and(|at| now.duration_since(at) < NO_TEMPLATE_PEOPLE_PERIOD)
@@ -994,7 +994,7 @@ pub async fn serve(
                 config.server.max_robots,
                 Duration::from_secs_f64(config.server.robot_idle_s),
                 config.server.robots.iter().cloned(),
-                Instant::now(),
+                sf_shared::monotonic_now(),
             ),
             evicted: Vec::new(),
             payloads_over_robot_limit: 0,
@@ -1004,7 +1004,7 @@ pub async fn serve(
         }),
         ready: Condvar::new(),
         stop: AtomicBool::new(false),
-        epoch: Instant::now(),
+        epoch: sf_shared::monotonic_now(),
         progress_ms: AtomicU64::new(0),
     });
 

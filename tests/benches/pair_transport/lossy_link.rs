@@ -16,6 +16,7 @@
 //! Impairments start only when [`LossyLink::enable`] is called, so sessions
 //! can be opened over a clean link first. Only the robot-to-server direction
 //! is rate-limited; both directions get the delay (and, for UDP, the loss).
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 use std::{
     collections::HashMap,

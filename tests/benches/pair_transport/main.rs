@@ -12,6 +12,7 @@
 //! ```text
 //! cargo bench -p e2e-tests --bench pair_transport -- [--seconds 8] [--quality 80] [--only tcp]
 //! ```
+#![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 
 mod lossy_link;
 

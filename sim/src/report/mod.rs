@@ -173,6 +173,14 @@ pub struct Report {
     pub ambiguous_fraction: f64,
     /// Highest true robot speed, m/s.
     pub max_speed_mps: f64,
+    /// The robot's true speed and turn-rate profile, with acceleration and
+    /// jerk ([`motion::motion_profile`] over the frames).
+    #[serde(default)]
+    pub motion: motion::MotionProfile,
+    /// Whether and how long the target was out of the cameras' view
+    /// ([`motion::out_of_view`] over the frames' visibility).
+    #[serde(default)]
+    pub target_out_of_view: motion::OutOfView,
     /// Capture to command.
     pub latency_ms: Latency,
     /// Which parts were real.
@@ -448,6 +456,22 @@ impl Report {
                 .map(|f| f.robot_speed_mps.abs())
                 .chain(log.commands.iter().map(|c| c.speed_mps.abs()))
                 .fold(0.0, f64::max),
+            motion: motion::motion_profile(
+                &log.frames
+                    .iter()
+                    .map(|f| motion::MotionSample {
+                        t_s: f.t_s,
+                        speed_mps: f.robot_speed_mps,
+                        heading_rad: f.robot_heading_rad,
+                    })
+                    .collect::<Vec<_>>(),
+            ),
+            target_out_of_view: motion::out_of_view(
+                &log.frames
+                    .iter()
+                    .map(|f| (f.t_s, target_in(f).is_some_and(|p| p.visible)))
+                    .collect::<Vec<_>>(),
+            ),
             latency_ms: Latency {
                 p50: quantile(&latencies, 0.5).unwrap_or(0.0),
                 p95: quantile(&latencies, 0.95).unwrap_or(0.0),
@@ -480,12 +504,22 @@ impl Report {
             .collect();
         let walking = format!(
             "\nwalking |distance - goal|: mean {}, p95 {}; closest at each stop [{}]; restarts [{}]; \
-             estimates {:.1} per second",
+             estimates {:.1} per second\n\
+             target out of view {:.1} s in {} spans (longest {:.1} s, in view at the end: {}); \
+             jerk rms {:.2} max {:.2} m/s^3, turn rate rms {:.2} max {:.2} rad/s",
             m(self.follow_error_mean_m),
             m(self.follow_error_p95_m),
             stops.join(", "),
             restarts.join(", "),
             self.estimate_rate_hz,
+            self.target_out_of_view.total_s,
+            self.target_out_of_view.spans.len(),
+            self.target_out_of_view.longest_s,
+            self.target_out_of_view.in_view_at_end,
+            self.motion.jerk_mps3.rms,
+            self.motion.jerk_mps3.max,
+            self.motion.turn_rad_per_s.rms,
+            self.motion.turn_rad_per_s.max,
         );
         self.summary_head() + &walking
     }
@@ -624,6 +658,12 @@ pub(crate) mod tests {
         let rmse = r.follow_distance_rmse_m.expect("walking frames");
         assert!(rmse > 0.15 && rmse < 0.2 + 1e-9, "{rmse}");
         assert!((r.range_error_rmse_m.expect("target estimates") - 0.1).abs() < 1e-9);
+        // The robot's speed steps 0 -> 0.5 m/s (frame 5) and back (t = 10 s):
+        // jerk shows it; it never turns; the target is always in view.
+        assert!((r.motion.speed_mps.max - 0.5).abs() < 1e-9);
+        assert!(r.motion.jerk_mps3.max > 40.0, "{:?}", r.motion.jerk_mps3);
+        assert_eq!(r.motion.turn_rad_per_s.max, 0.0);
+        assert!(r.target_out_of_view.spans.is_empty() && r.target_out_of_view.in_view_at_end);
         assert!((r.min_distance_m.expect("frames") - 2.0).abs() < 1e-9);
         assert!((r.final_distance_m.expect("frames") - 2.2).abs() < 1e-9);
         assert!(r.final_target_stopped);

@@ -276,5 +276,37 @@ fi
 # is a workspace member: `cargo build --workspace --bins` (deploy/test.sh's
 # build stage) builds it with the rest, sharing one zenoh build.
 
+# --- 8. The cut-out people: alpha masks of the built-in appearances ---
+# `sf-sim masks` runs the pose network on the photos above and cuts each
+# built-in person out with OpenCV's GrabCut seeded by the skeleton
+# (docs/simulation.md), writing test-data/masks/<name>.png and a record of
+# what made it. Generated, not committed: the photos are not committed
+# either. Skipped without building when every mask and record is newer than
+# the photos and the code that makes them; sf-sim itself keeps a mask whose
+# record still matches.
+step masks
+masks_fresh() {
+    local newest
+    newest=$(ls -t "$TEST_DATA"/*.jpg "$ROOT"/testkit/src/appearance.rs "$ROOT"/testkit/src/mask.rs \
+        "$ROOT"/sim/src/commands/masks.rs "$MODEL" 2>/dev/null | head -n 1)
+    local names
+    names=$(sed -n 's/^ *name: "\([a-z0-9-]*\)",$/\1/p' "$ROOT/testkit/src/appearance.rs")
+    [ -n "$names" ] || return 1
+    for name in $names; do
+        for f in "$TEST_DATA/masks/$name.png" "$TEST_DATA/masks/$name.json"; do
+            [ -f "$f" ] && [ "$f" -nt "$newest" ] || return 1
+        done
+    done
+}
+if masks_fresh; then
+    step_done "test-data/masks/ up to date, skipping"
+else
+    # The same build as deploy/test.sh's build stage, so nothing is built twice.
+    say "building the workspace's binaries for sf-sim masks (log $LOGS/build-masks.log)"
+    logged "$LOGS/build-masks.log" cargo build --workspace --bins
+    logged "$LOGS/masks.log" "$ROOT/target/debug/sf-sim" masks
+    step_done "$(grep -c '' "$LOGS/masks.log") masks checked or made into test-data/masks/"
+fi
+
 STEP=done
 say "everything is in place ($((SECONDS - SETUP_T0)) s in all)"

@@ -19,6 +19,9 @@ struct Cli {
 enum Command {
     /// A simulated Pioneer 3-AT speaking ARCOS on a pseudo-terminal.
     Pioneer(sf_sim::commands::pioneer::Args),
+    /// Make the alpha masks of the built-in people (GrabCut seeded by the
+    /// pose network's skeleton) into test-data/masks/; setup runs it.
+    Masks(sf_sim::commands::masks::Args),
     /// The scene tools: check and render scenarios, run the agent in
     /// simulation, record a run, build its report, send a command.
     #[command(flatten)]
@@ -31,6 +34,7 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
+            Command::Masks(args) => sf_sim::commands::masks::run(args),
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();

@@ -289,7 +289,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
 
 /// The folder holding `test-data/` (the workspace root this was built in,
 /// or the current directory when that is gone).
-fn asset_root() -> PathBuf {
+pub(crate) fn asset_root() -> PathBuf {
     let built = Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .map(Path::to_path_buf);

@@ -21,8 +21,6 @@ pub mod source;
 pub mod truth;
 pub mod world;
 
-use std::path::PathBuf;
-
 pub use appearance::{builtin_appearance, default_asset_dirs, Appearance, AppearanceSpec};
 pub use geometry::{Eye, ImageRect, RobotPose};
 pub use render::{composite_pair, Backdrop, PersonTruth, PlacedPerson, RenderedPair, SceneView};
@@ -39,31 +37,9 @@ pub enum SceneError {
     /// The scenario file is invalid.
     #[error(transparent)]
     Config(#[from] sf_shared::config::ConfigError),
-    /// An image the scenario needs is not installed.
-    #[error("image {file} not found in {searched:?}: run `bash deploy/setup.sh`")]
-    AssetMissing {
-        /// The file name.
-        file: String,
-        /// The folders looked in.
-        searched: Vec<PathBuf>,
-    },
-    /// An image file does not decode.
-    #[error("{0}: cannot decode as an image")]
-    AssetUndecodable(PathBuf),
-    /// A crop rectangle leaves its photo.
-    #[error("appearance {name}: crop {rect_px:?} is outside {image} ({width_px}x{height_px})")]
-    CropOutside {
-        /// The appearance.
-        name: String,
-        /// Its rectangle.
-        rect_px: [i32; 4],
-        /// The photo.
-        image: PathBuf,
-        /// Photo width.
-        width_px: i32,
-        /// Photo height.
-        height_px: i32,
-    },
+    /// An image, a mask or a drawing step failed (the test kit's compositor).
+    #[error(transparent)]
+    Kit(#[from] sf_test_kit::KitError),
     /// A person refers to an appearance nobody defines.
     #[error("person {person}: unknown appearance {appearance:?}")]
     UnknownAppearance {
@@ -72,21 +48,7 @@ pub enum SceneError {
         /// The name they use.
         appearance: String,
     },
-    /// OpenCV failed.
-    #[error("OpenCV failed while {context}: {message}")]
-    OpenCv {
-        /// What we were doing.
-        context: &'static str,
-        /// OpenCV's message.
-        message: String,
-    },
-}
-
-impl SceneError {
-    pub(crate) fn cv(context: &'static str) -> impl Fn(opencv::Error) -> SceneError {
-        move |err| SceneError::OpenCv {
-            context,
-            message: err.message,
-        }
-    }
+    /// `SF_SIM_PEOPLE` holds something else than `cutout` or `rectangle`.
+    #[error("SF_SIM_PEOPLE={0:?}: expected cutout or rectangle")]
+    BadPeopleMode(String),
 }

@@ -5,13 +5,30 @@ use std::path::PathBuf;
 
 use sf_shared::geometry::PinholeRig;
 
-use super::appearance::Appearance;
-use super::geometry::RobotPose;
-use super::render::{
-    composite_pair_skewed, Backdrop, PersonTruth, PlacedPerson, RenderedPair, SceneView,
+use sf_test_kit::appearance::{Appearance, AppearanceSpec, Facing, PeopleMode};
+use sf_test_kit::geometry::RobotPose;
+use sf_test_kit::render::{
+    composite_pair_skewed, Backdrop, Lighting, PersonTruth, PlacedPerson, RenderedPair, SceneView,
 };
+
 use super::scenario::{PersonRole, PersonSpec, Scenario};
 use super::SceneError;
+
+/// The environment variable that picks how people are drawn when the
+/// caller does not: `cutout` (the default) or `rectangle`.
+pub const PEOPLE_MODE_ENV: &str = "SF_SIM_PEOPLE";
+
+/// The people mode [`PEOPLE_MODE_ENV`] asks for (cut-outs when unset).
+pub fn people_mode_from_env() -> Result<PeopleMode, SceneError> {
+    match std::env::var(PEOPLE_MODE_ENV) {
+        Err(_) => Ok(PeopleMode::Cutout),
+        Ok(value) => match value.trim() {
+            "" | "cutout" => Ok(PeopleMode::Cutout),
+            "rectangle" | "rectangles" => Ok(PeopleMode::Rectangle),
+            other => Err(SceneError::BadPeopleMode(other.to_string())),
+        },
+    }
+}
 
 /// One person of the world, with their pixels.
 #[derive(Debug, Clone)]
@@ -20,6 +37,55 @@ pub struct WorldPerson {
     pub spec: PersonSpec,
     /// Their appearance, mirrored / hue-shifted as the scenario says.
     pub appearance: Appearance,
+    /// The same person seen from other sides (their appearance's `views`),
+    /// mirrored / hue-shifted the same way.
+    pub views: Vec<Appearance>,
+}
+
+impl WorldPerson {
+    /// The view that shows `facing`: one that faces that way, else a side
+    /// view mirrored, else the main appearance.
+    pub fn view_for(&self, facing: Option<Facing>) -> &Appearance {
+        let Some(facing) = facing else {
+            return &self.appearance;
+        };
+        std::iter::once(&self.appearance)
+            .chain(&self.views)
+            .find(|a| a.facing == facing)
+            .unwrap_or(&self.appearance)
+    }
+}
+
+/// `spec` and its other views, loaded and varied as `person` says; a side
+/// view also gives its mirror image (the other side).
+fn load_views(
+    scenario: &Scenario,
+    person: &PersonSpec,
+    spec: &AppearanceSpec,
+    dirs: &[PathBuf],
+    mode: PeopleMode,
+) -> Result<(Appearance, Vec<Appearance>), SceneError> {
+    let load = |spec: &AppearanceSpec| -> Result<Appearance, SceneError> {
+        Ok(Appearance::load(spec, dirs, mode)?.variant(person.mirror, person.hue_shift_deg)?)
+    };
+    let main = load(spec)?;
+    let mut views = Vec::new();
+    for name in &spec.views {
+        let view_spec = scenario
+            .appearance(name)
+            .ok_or_else(|| SceneError::UnknownAppearance {
+                person: person.name.clone(),
+                appearance: name.clone(),
+            })?;
+        views.push(load(&view_spec)?);
+    }
+    let sides: Vec<Appearance> = std::iter::once(&main)
+        .chain(&views)
+        .filter(|a| matches!(a.facing, Facing::Left | Facing::Right))
+        .map(|a| a.variant(true, 0.0))
+        .collect::<Result<_, _>>()?;
+    views.extend(sides);
+    Ok((main, views))
 }
 
 /// A scenario ready to render.
@@ -45,8 +111,19 @@ pub struct PersonState {
 }
 
 impl World {
-    /// Loads the scenario's appearances and backdrop from `dirs`.
+    /// Loads the scenario's appearances and backdrop from `dirs`, people as
+    /// [`PEOPLE_MODE_ENV`] says (cut-outs by default).
     pub fn load(scenario: Scenario, dirs: &[PathBuf]) -> Result<Self, SceneError> {
+        Self::load_with(scenario, dirs, people_mode_from_env()?)
+    }
+
+    /// Loads the scenario's appearances and backdrop from `dirs`, people
+    /// drawn as `mode` says.
+    pub fn load_with(
+        scenario: Scenario,
+        dirs: &[PathBuf],
+        mode: PeopleMode,
+    ) -> Result<Self, SceneError> {
         let rig = scenario.rig.pinhole();
         let mut people = Vec::with_capacity(scenario.people.len());
         for spec in &scenario.people {
@@ -56,14 +133,20 @@ impl World {
                     appearance: spec.appearance.clone(),
                 }
             })?;
-            let appearance = Appearance::load(&appearance_spec, dirs)?
-                .variant(spec.mirror, spec.hue_shift_deg)?;
+            let (appearance, views) = load_views(&scenario, spec, &appearance_spec, dirs, mode)?;
             people.push(WorldPerson {
                 spec: spec.clone(),
                 appearance,
+                views,
             });
         }
-        let backdrop = Backdrop::load(&scenario.background, &rig, dirs)?;
+        let background = &scenario.background;
+        let backdrop = Backdrop::load(
+            background.image.as_deref(),
+            background.floor.then_some(background.floor_tile_m),
+            &rig,
+            dirs,
+        )?;
         Ok(Self {
             scenario,
             rig,
@@ -100,7 +183,7 @@ impl World {
             .map(|p| {
                 let (x, y) = p.spec.position_at(t_s);
                 let (forward_m, left_m) = pose.to_robot_frame(x, y);
-                PlacedPerson::new(&p.appearance, forward_m, left_m)
+                PlacedPerson::new(p.view_for(facing_at(p, pose, t_s)), forward_m, left_m)
             })
             .collect()
     }
@@ -112,7 +195,13 @@ impl World {
             camera_height_m: camera.height_m,
             backdrop: &self.backdrop,
             pose,
-            lighting: self.scenario.lighting_at(t_s),
+            lighting: {
+                let light = self.scenario.lighting_at(t_s);
+                Lighting {
+                    gain: light.gain,
+                    gamma: light.gamma,
+                }
+            },
             noise_sigma: camera.noise_sigma,
             noise_seed: self
                 .scenario
@@ -139,14 +228,15 @@ impl World {
         } else {
             self.placed_at(&pose, t_s + skew_s)
         };
-        composite_pair_skewed(&view, &left, &right)
+        Ok(composite_pair_skewed(&view, &left, &right)?)
     }
 
     /// Where everyone is at `t_s` as seen from `pose`, without drawing
     /// (visibility accounts for the frame edges and occlusion).
     pub fn states_at(&self, pose: RobotPose, t_s: f64) -> Vec<PersonState> {
         let placed = self.placed_at(&pose, t_s);
-        let truth = super::render::truth_of(&self.rig, self.scenario.camera.height_m, &placed);
+        let truth =
+            sf_test_kit::render::truth_of(&self.rig, self.scenario.camera.height_m, &placed);
         self.people
             .iter()
             .zip(truth)
@@ -159,4 +249,19 @@ impl World {
             })
             .collect()
     }
+}
+
+/// Which way `person` faces the robot at `t_s`: their walking direction
+/// over the next 0.2 s in the robot's frame (`None` while standing).
+fn facing_at(person: &WorldPerson, pose: &RobotPose, t_s: f64) -> Option<Facing> {
+    const AHEAD_S: f64 = 0.2;
+    let (x0, y0) = person.spec.position_at(t_s);
+    let (x1, y1) = person.spec.position_at(t_s + AHEAD_S);
+    let (dx, dy) = (x1 - x0, y1 - y0);
+    if dx.hypot(dy) < 0.01 * AHEAD_S {
+        return None;
+    }
+    let (sin, cos) = pose.heading_rad.sin_cos();
+    // The walk in the robot's frame: rotate by minus the heading.
+    Facing::of_walk(cos * dx + sin * dy, -sin * dx + cos * dy)
 }

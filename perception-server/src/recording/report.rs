@@ -45,7 +45,7 @@ pub fn runs(recording: &Recording) -> Result<BTreeMap<String, RobotRun>, Recordi
                 .or_default()
                 .commanded
                 .push((status.stamp_ns, status.commanded_m_per_s)),
-            Decoded::Command(_) | Decoded::Other => {}
+            Decoded::Command(_) | Decoded::Truth(_) | Decoded::Other => {}
         }
     }
     Ok(runs)
@@ -243,6 +243,7 @@ mod tests {
             } else {
                 RangeMethod::Predicted
             },
+            server_total_ms: None,
         }
     }
 

@@ -1,92 +1,33 @@
-//! Assembling a [`RunLog`] from what a simulated run leaves on disk, and
-//! writing the report folder.
+//! Assembling a [`RunLog`] from a simulated run's recording, and writing
+//! the report folder.
 //!
-//! A run leaves two JSON-lines files: the scene's truth (one [`TruthLine`]
-//! per rendered frame, keyed by its capture time) and the recorder's events
-//! (one [`EventLine`] per estimate or robot status seen on zenoh, with the
-//! time it arrived). Estimates are matched to frames by the capture time
-//! they echo; scenario time for a status is that of the newest frame
+//! A run leaves one MCAP recording (`sf-sim run --record`, the format of
+//! `perception-server record`, [`sf_recording`]): the scene's truth (one
+//! [`TruthLine`] per rendered frame, keyed by its capture time, on its own
+//! topic) and every estimate and robot status the run saw on zenoh, logged
+//! at the time it arrived. [`read_run`] reads it through the one recording
+//! reader ([`Recording`]). Estimates are matched to frames by the capture
+//! time they echo; scenario time for a status is that of the newest frame
 //! captured before it, plus the time since.
+//!
+//! Recordings of older runs were two JSON-lines files (`truth.jsonl`,
+//! `events.jsonl`); they are refused with a message saying how to make the
+//! recording again ([`ReportError::OldFormat`]).
 
-use std::io::BufRead as _;
+use std::io::Read as _;
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
-use sf_shared::wire::{ControllerState, RangeMethod, RobotStatus, TargetEstimate, TrackState};
+use sf_recording::{Decoded, Recording, RecordingError};
+use sf_shared::wire::{RangeMethod, TrackState};
 
 use super::plot::{draw_range, draw_trajectory, write_png, PlotError};
 use super::{CommandRecord, EstimateRecord, PersonInfo, Report, RunLog};
 use crate::scene::scenario::{PersonRole, Scenario};
 pub use crate::scene::truth::TruthLine;
+pub use sf_recording::{RecordedEstimate, RecordedStatus};
 
-/// A target estimate as recorded (non-finite numbers, which JSON cannot
-/// carry, become `None`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordedEstimate {
-    /// Capture time of the frame it answers, ns since the Unix epoch.
-    pub capture_ns: u64,
-    /// Tracker state.
-    pub state: TrackState,
-    /// Range along the optical axes, metres.
-    pub range_m: Option<f64>,
-    /// Bearing, radians, positive left.
-    pub bearing_rad: Option<f64>,
-    /// Similarity to the template.
-    pub similarity: Option<f64>,
-    /// Flagged ambiguous.
-    pub ambiguous: bool,
-    /// How the range was obtained.
-    pub range_method: RangeMethod,
-    /// Server receive to publish, milliseconds.
-    pub server_total_ms: Option<f64>,
-}
-
-fn finite(v: f64) -> Option<f64> {
-    v.is_finite().then_some(v)
-}
-
-impl From<&TargetEstimate> for RecordedEstimate {
-    fn from(e: &TargetEstimate) -> Self {
-        Self {
-            capture_ns: e.capture_ns,
-            state: e.state,
-            range_m: finite(e.range_m),
-            bearing_rad: finite(e.bearing_rad),
-            similarity: finite(e.similarity),
-            ambiguous: e.ambiguous,
-            range_method: e.range_method,
-            server_total_ms: finite(f64::from(e.timings.total_ms)),
-        }
-    }
-}
-
-/// A robot status as recorded.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordedStatus {
-    /// When the status was assembled, ns since the Unix epoch.
-    pub stamp_ns: u64,
-    /// Commanded forward speed, m/s.
-    pub commanded_m_per_s: Option<f64>,
-    /// Commanded turn rate, rad/s.
-    pub commanded_rad_per_s: Option<f64>,
-    /// Follow controller state.
-    pub controller: ControllerState,
-}
-
-impl From<&RobotStatus> for RecordedStatus {
-    fn from(s: &RobotStatus) -> Self {
-        Self {
-            stamp_ns: s.stamp_ns,
-            commanded_m_per_s: finite(s.commanded.linear_m_per_s),
-            commanded_rad_per_s: finite(s.commanded.angular_rad_per_s),
-            controller: s.controller,
-        }
-    }
-}
-
-/// What the recorder saw.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+/// What the run saw on the bus.
+#[derive(Debug, Clone, PartialEq)]
 pub enum Event {
     /// A target estimate for this robot.
     Estimate(RecordedEstimate),
@@ -94,8 +35,8 @@ pub enum Event {
     Status(RecordedStatus),
 }
 
-/// One line of the events file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// One estimate or status with the time it arrived (the recording's log time).
+#[derive(Debug, Clone, PartialEq)]
 pub struct EventLine {
     /// When it arrived at the recorder, ns since the Unix epoch.
     pub recv_ns: u64,
@@ -114,15 +55,23 @@ pub enum ReportError {
         /// Why.
         source: std::io::Error,
     },
-    /// A line did not parse.
-    #[error("{path}:{line}: {message}")]
-    Parse {
+    /// The recording could not be read.
+    #[error("{path}: {source}")]
+    Recording {
         /// The file.
         path: PathBuf,
-        /// 1-based line number.
-        line: usize,
-        /// The parser's message.
-        message: String,
+        /// Why.
+        source: RecordingError,
+    },
+    /// A JSON-lines truth or events file of a run before recordings.
+    #[error(
+        "{path}: a JSON-lines file of an older run, not a recording; the report reads \
+         the MCAP recording `sf-sim run --record FILE` writes: run the scenario again \
+         with --record (old truth and events files cannot be converted)"
+    )]
+    OldFormat {
+        /// The file.
+        path: PathBuf,
     },
     /// Drawing failed.
     #[error(transparent)]
@@ -136,33 +85,71 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> ReportError + '_ {
     }
 }
 
-/// Reads a JSON-lines file; blank lines are skipped, and a last line cut
-/// short (the writer was killed mid-line) is dropped, not an error.
-pub fn read_json_lines<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>, ReportError> {
-    let file = std::fs::File::open(path).map_err(io_err(path))?;
-    let lines: Vec<String> = std::io::BufReader::new(file)
-        .lines()
-        .collect::<Result<_, _>>()
-        .map_err(io_err(path))?;
-    let last = lines.iter().rposition(|l| !l.trim().is_empty());
-    let mut out = Vec::with_capacity(lines.len());
-    for (index, line) in lines.iter().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        match serde_json::from_str(line) {
-            Ok(value) => out.push(value),
-            Err(_) if Some(index) == last && !line.trim_end().ends_with('}') => {}
-            Err(err) => {
-                return Err(ReportError::Parse {
+/// What [`read_run`] found in a run's recording.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunRecording {
+    /// The truth of every recorded frame, in file order.
+    pub truth: Vec<TruthLine>,
+    /// Every estimate and status, in file order.
+    pub events: Vec<EventLine>,
+    /// Where the file broke off (a run killed before it finished its
+    /// recording): what was read before it still counts.
+    pub cut_short: Option<String>,
+}
+
+/// Reads a simulated run's recording through the one recording reader.
+/// A file cut short gives what it holds (and says so in `cut_short`); a
+/// JSON-lines file of an older run is [`ReportError::OldFormat`].
+pub fn read_run(path: &Path) -> Result<RunRecording, ReportError> {
+    let recording_err = |source| ReportError::Recording {
+        path: path.to_path_buf(),
+        source,
+    };
+    let recording = match Recording::open(path) {
+        Ok(recording) => recording,
+        Err(err @ RecordingError::Mcap { .. }) => {
+            let mut start = [0u8; 1];
+            let json = std::fs::File::open(path)
+                .and_then(|mut f| f.read_exact(&mut start))
+                .is_ok()
+                && start[0] == b'{';
+            return Err(if json {
+                ReportError::OldFormat {
                     path: path.to_path_buf(),
-                    line: index + 1,
-                    message: err.to_string(),
-                })
+                }
+            } else {
+                recording_err(err)
+            });
+        }
+        Err(err) => return Err(recording_err(err)),
+    };
+    let mut run = RunRecording::default();
+    for entry in recording.entries().map_err(recording_err)? {
+        let entry = match entry {
+            Ok(entry) => entry,
+            Err(err) => {
+                run.cut_short = Some(err.to_string());
+                break;
             }
+        };
+        let recv_ns = entry.message.log_time;
+        match entry.decoded {
+            Decoded::Truth(truth) => run.truth.push(*truth),
+            Decoded::Estimate {
+                replayed: false,
+                estimate,
+            } => run.events.push(EventLine {
+                recv_ns,
+                event: Event::Estimate(estimate),
+            }),
+            Decoded::Status(status) => run.events.push(EventLine {
+                recv_ns,
+                event: Event::Status(status),
+            }),
+            _ => {}
         }
     }
-    Ok(out)
+    Ok(run)
 }
 
 fn role_name(role: PersonRole) -> &'static str {
@@ -269,7 +256,9 @@ pub fn write_outputs(dir: &Path, log: &RunLog) -> Result<Report, ReportError> {
 mod tests {
     use super::*;
     use crate::report::tests::synthetic_log;
-    use sf_shared::wire::{Pose2D, StageTimings, Twist2D};
+    use sf_shared::wire::{
+        ControllerState, Pose2D, RobotStatus, StageTimings, TargetEstimate, Twist2D,
+    };
 
     const SCENARIO: &str = r#"
 name = "synthetic"
@@ -449,47 +438,80 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
     }
 
     #[test]
-    fn non_finite_numbers_survive_the_events_file() {
-        let mut e = estimate(5, f64::NAN, TrackState::Lost);
-        e.bearing_rad = f64::INFINITY;
-        let line = EventLine {
-            recv_ns: 6,
-            event: Event::Estimate(RecordedEstimate::from(&e)),
-        };
-        let text = serde_json::to_string(&line).expect("json");
-        let back: EventLine = serde_json::from_str(&text).expect("parse back");
-        assert_eq!(back, line);
-        let Event::Estimate(r) = back.event else {
-            panic!("an estimate")
-        };
-        assert_eq!((r.range_m, r.bearing_rad), (None, None));
-    }
-
-    #[test]
-    fn json_lines_round_trip_and_a_cut_last_line_is_dropped() {
+    fn a_run_recording_reads_back_truth_estimates_and_statuses_with_arrival_times() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let path = dir.path().join("truth.jsonl");
+        let path = dir.path().join("run.mcap");
         let frames = synthetic_log().frames;
-        let mut text = String::new();
-        for (i, f) in frames[..3].iter().enumerate() {
-            let line = TruthLine {
-                capture_ns: i as u64,
+        let recorder = crate::scene::truth::RunRecorder::create(&path, "r").expect("create");
+        let truth: Vec<TruthLine> = frames[..3]
+            .iter()
+            .enumerate()
+            .map(|(i, f)| TruthLine {
+                capture_ns: 1000 + i as u64,
                 wall_ns: (i == 1).then_some(7),
                 virtual_latency_ms: None,
                 frame: f.clone(),
-            };
-            text += &serde_json::to_string(&line).expect("json");
-            text += "\n";
+            })
+            .collect();
+        for line in &truth {
+            recorder.truth(line, line.capture_ns);
         }
-        text += "{\"capture_ns\": 3, \"frame\": {\"seq";
-        std::fs::write(&path, &text).expect("write");
-        let back: Vec<TruthLine> = read_json_lines(&path).expect("read");
-        assert_eq!(back.len(), 3);
-        assert_eq!(back[2].frame, frames[2]);
-        // A broken line in the middle is an error naming the line.
-        std::fs::write(&path, "{\"x\": 1}\n{}\n").expect("write");
-        let err = read_json_lines::<TruthLine>(&path).expect_err("bad lines");
-        assert!(err.to_string().contains(":1:"), "{err}");
+        let mut e = estimate(1001, f64::NAN, TrackState::Lost);
+        e.bearing_rad = f64::INFINITY;
+        let encoding = sf_shared::wire::MessageKind::TargetEstimate.encoding();
+        recorder.sample(
+            "follow/r/target",
+            &encoding,
+            &sf_shared::wire::encode(&e),
+            2000,
+        );
+        let s = status(1500, 0.3);
+        let encoding = sf_shared::wire::MessageKind::RobotStatus.encoding();
+        recorder.sample(
+            "follow/r/status",
+            &encoding,
+            &sf_shared::wire::encode(&s),
+            2100,
+        );
+        recorder.finish().expect("finish");
+        let run = read_run(&path).expect("read");
+        assert_eq!(run.truth, truth);
+        assert_eq!(run.cut_short, None);
+        assert_eq!(
+            run.events,
+            vec![
+                EventLine {
+                    recv_ns: 2000,
+                    event: Event::Estimate(RecordedEstimate::from(&e)),
+                },
+                EventLine {
+                    recv_ns: 2100,
+                    event: Event::Status(RecordedStatus::from(&s)),
+                },
+            ]
+        );
+        let Event::Estimate(r) = &run.events[0].event else {
+            panic!("an estimate")
+        };
+        assert_eq!((r.range_m, r.bearing_rad), (None, None));
+        // Cut short (a killed run): the frames before the cut still count.
+        let bytes = std::fs::read(&path).expect("read");
+        let cut = dir.path().join("cut.mcap");
+        std::fs::write(&cut, &bytes[..bytes.len() - 200]).expect("write");
+        let run = read_run(&cut).expect("a cut file reads");
+        assert!(run.cut_short.is_some() || run.truth.len() == 3, "{run:?}");
+    }
+
+    #[test]
+    fn an_old_json_lines_file_is_refused_with_how_to_regenerate_it() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("truth.jsonl");
+        std::fs::write(&path, "{\"capture_ns\": 3}\n").expect("write");
+        let err = read_run(&path).expect_err("old format").to_string();
+        assert!(err.contains("sf-sim run --record"), "{err}");
+        std::fs::write(&path, "garbage").expect("write");
+        let err = read_run(&path).expect_err("garbage").to_string();
+        assert!(err.contains("not a readable MCAP file"), "{err}");
     }
 
     #[test]

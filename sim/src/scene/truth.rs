@@ -1,69 +1,105 @@
-//! The truth a simulated run writes: per rendered frame, where every person
-//! and the robot really were ([`FrameRecord`]), one [`TruthLine`] per frame
-//! in the truth file.
+//! The truth a simulated run records: per rendered frame, where every person
+//! and the robot really were. The types are the recording format's
+//! ([`sf_recording::truth`]): the scene produces them, the report reads them
+//! back through the one recording reader ([`sf_recording::Recording`]). The
+//! report depends on the scene, never the other way round.
 //!
-//! These types belong to the scene, which produces them; the report
-//! (`crate::report`) reads them. The report depends on the scene, never the
-//! other way round.
+//! [`RunRecorder`] is the run's MCAP file, the same format
+//! `perception-server record` writes: the truth of every frame on
+//! `follow/<robot>/truth`, and the bus samples the run hands it (its
+//! estimates and statuses) as the recorder would have recorded them. It is
+//! streamed to the file: memory does not grow with the run's length.
 
-use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
-/// One person in one frame, as the world had them.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PersonFrame {
-    /// Index into `RunLog::people` (the report's list of people).
-    pub person: usize,
-    /// World floor position, metres.
-    pub x_m: f64,
-    /// World floor position, metres.
-    pub y_m: f64,
-    /// Depth along the optical axes, metres.
-    pub range_m: f64,
-    /// Left of the robot's centre, metres.
-    pub left_m: f64,
-    /// Floor distance from the robot's centre, metres.
-    pub distance_m: f64,
-    /// Visible enough in both eyes to be detected.
-    pub visible: bool,
-    /// Walking at this time.
-    pub walking: bool,
+use sf_recording::{McapWriter, RecordingError};
+
+pub use sf_recording::truth::{FrameRecord, PersonFrame, TruthLine};
+
+/// The recording is flushed to disk every this many frames' truth (about a
+/// second at the cameras' rate: a killed run loses at most that much of its
+/// end; each flush closes an MCAP chunk, so not every frame).
+const FLUSH_EVERY_FRAMES: u64 = 16;
+
+/// The recording of a simulated run, shared by the camera (truth) and the
+/// bus subscribers (estimates, statuses). A write that fails is logged once
+/// and ends the recording; the run goes on.
+#[derive(Debug, Clone)]
+pub struct RunRecorder {
+    inner: Arc<Mutex<Inner>>,
+    robot: Arc<str>,
 }
 
-/// The truth at one captured frame.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FrameRecord {
-    /// Frame sequence number (as on the wire).
-    pub sequence: u64,
-    /// Scenario time of the left capture, seconds.
-    pub t_s: f64,
-    /// Robot's true pose: x, metres.
-    pub robot_x_m: f64,
-    /// Robot's true pose: y, metres.
-    pub robot_y_m: f64,
-    /// Robot's true heading, radians.
-    pub robot_heading_rad: f64,
-    /// Robot's true forward speed, m/s.
-    pub robot_speed_mps: f64,
-    /// Every person.
-    pub people: Vec<PersonFrame>,
+#[derive(Debug)]
+struct Inner {
+    writer: Option<McapWriter<BufWriter<File>>>,
+    path: PathBuf,
+    frames: u64,
 }
 
-/// One line of the truth file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TruthLine {
-    /// Capture time of the left image, ns since the Unix epoch, on the
-    /// run's clock (lock-step: the virtual clock), as the server echoes it.
-    pub capture_ns: u64,
-    /// Wall-clock time the frame was taken, ns since the Unix epoch: the
-    /// start of the capture-to-estimate latency, which is wall time in both
-    /// clocks (absent in older files: then `capture_ns`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub wall_ns: Option<u64>,
-    /// Lock-step with a virtual latency: the virtual time from this frame's
-    /// capture to its estimate reaching the controller, milliseconds (the
-    /// report's latency then; absent in real time and in older files).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub virtual_latency_ms: Option<f64>,
-    /// The truth of that frame.
-    pub frame: FrameRecord,
+impl RunRecorder {
+    /// Creates (or truncates) `path` for the run of `robot`.
+    pub fn create(path: &Path, robot: &str) -> Result<Self, RecordingError> {
+        let writer = McapWriter::create(path)?;
+        Ok(Self {
+            inner: Arc::new(Mutex::new(Inner {
+                writer: Some(writer),
+                path: path.to_path_buf(),
+                frames: 0,
+            })),
+            robot: robot.into(),
+        })
+    }
+
+    fn with_writer(
+        &self,
+        frame: bool,
+        f: impl FnOnce(&mut McapWriter<BufWriter<File>>) -> Result<(), RecordingError>,
+    ) {
+        let mut inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+        let inner = &mut *inner;
+        let Some(writer) = inner.writer.as_mut() else {
+            return;
+        };
+        let mut result = f(writer);
+        if frame {
+            inner.frames += 1;
+            if result.is_ok() && inner.frames % FLUSH_EVERY_FRAMES == 0 {
+                result = writer.flush();
+            }
+        }
+        if let Err(err) = result {
+            // The run goes on; only its report will lack the rest.
+            tracing::warn!(
+                "cannot write the recording {}: {err}; recording stopped",
+                inner.path.display()
+            );
+            inner.writer = None;
+        }
+    }
+
+    /// Records the truth of one rendered frame.
+    pub fn truth(&self, line: &TruthLine, log_ns: u64) {
+        let robot = Arc::clone(&self.robot);
+        self.with_writer(true, |w| w.write_truth(&robot, line, log_ns));
+    }
+
+    /// Records a zenoh sample as `perception-server record` does.
+    pub fn sample(&self, key: &str, encoding: &str, payload: &[u8], log_ns: u64) {
+        self.with_writer(false, |w| {
+            w.record_sample(key, encoding, payload, log_ns).map(drop)
+        });
+    }
+
+    /// Writes the summary and closes the file; later writes are dropped.
+    pub fn finish(&self) -> Result<(), RecordingError> {
+        let mut inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+        match inner.writer.take() {
+            Some(writer) => writer.finish().map(drop),
+            None => Ok(()),
+        }
+    }
 }

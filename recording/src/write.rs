@@ -10,11 +10,12 @@ use serde_json::{json, Value};
 use sf_foxglove_view::{Sink, View, ViewOptions};
 use sf_shared::wire::{AnyMessage, StereoFrame, StereoImages, TargetEstimate, BINCODE_MIME, MAGIC};
 
-use super::schema::{
+use crate::schema::{
     compressed_image_schema, is_mirror, message_schema_name, schema_from_view, stamp_of,
     COMPRESSED_IMAGE, MESSAGE_ENCODING, SCHEMA_ENCODING, TEMPLATE_MEDIA_TYPE,
 };
-use super::{image_topic, template_attachment, RecordingError};
+use crate::truth::{TruthLine, TRUTH_SCHEMA};
+use crate::{image_topic, template_attachment, truth_topic, RecordingError};
 
 /// Last key chunk of a robot's people (`follow/<r>/people`).
 const PEOPLE_CHUNK: &str = "people";
@@ -105,7 +106,7 @@ impl<W: Write + Seek> McapWriter<W> {
         let writer = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
-            .library("stereo-follow perception-server")
+            .library("stereo-follow")
             .create(sink)
             .map_err(RecordingError::mcap("starting the file"))?;
         Ok(Self {
@@ -398,6 +399,42 @@ impl<W: Write + Seek> McapWriter<W> {
         log_ns: u64,
     ) -> Result<(), RecordingError> {
         self.write_message(topic, &AnyMessage::TargetEstimate(estimate.clone()), log_ns)
+    }
+
+    /// Writes the truth of one rendered frame of a simulated run on
+    /// `follow/<robot>/truth` (schema `sf.Truth`), published at its capture time.
+    pub fn write_truth(
+        &mut self,
+        robot: &str,
+        truth: &TruthLine,
+        log_ns: u64,
+    ) -> Result<(), RecordingError> {
+        let topic = truth_topic(robot);
+        let body = serde_json::to_vec(truth).map_err(|e| RecordingError::BadMessage {
+            topic: topic.clone(),
+            index: self.messages,
+            reason: format!("cannot serialise the truth: {e}"),
+        })?;
+        self.write_json(
+            &topic,
+            TRUTH_SCHEMA,
+            || {
+                let view = serde_json::to_value(truth).unwrap_or_default();
+                schema_from_view(TRUTH_SCHEMA, &view)
+            },
+            &body,
+            log_ns,
+            truth.capture_ns,
+        )
+    }
+
+    /// Ends the open chunk and flushes it to the file, so that a process
+    /// killed later keeps what was written so far (each call costs a
+    /// chunk: call it every second or so, not per message).
+    pub fn flush(&mut self) -> Result<(), RecordingError> {
+        self.writer
+            .flush()
+            .map_err(RecordingError::mcap("flushing the file"))
     }
 
     /// Records one zenoh sample as it arrived: our bincode messages as

@@ -16,11 +16,13 @@ use std::sync::Arc;
 use base64::Engine as _;
 use serde::Deserialize;
 use sf_shared::wire::{
-    CameraSettings, Command, RangeMethod, StereoFrame, StereoImages, TrackState,
+    CameraSettings, Command, ControllerState, RangeMethod, RobotStatus, StereoFrame, StereoImages,
+    TargetEstimate, TrackState,
 };
 
-use super::schema::{message_schema_name, COMPRESSED_IMAGE, TEMPLATE_MEDIA_TYPE};
-use super::{is_view_topic, RecordingError, REPLAY_CHUNK};
+use crate::schema::{message_schema_name, COMPRESSED_IMAGE, TEMPLATE_MEDIA_TYPE};
+use crate::truth::{TruthLine, TRUTH_SCHEMA};
+use crate::{is_view_topic, RecordingError, REPLAY_CHUNK};
 
 /// Largest record (a chunk, or an attachment) read into memory; a larger
 /// one is an error (a hostile length field must not allocate gigabytes).
@@ -46,8 +48,9 @@ enum Source {
 trait ReadSeek: Read + Seek + Send {}
 impl<T: Read + Seek + Send> ReadSeek for T {}
 
-/// A target estimate as recorded (JSON has no NaN: `None` where it was not finite).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// A target estimate as recorded (JSON has no NaN: `None` where it was not
+/// finite). The one type both reports read estimates as.
+#[derive(Debug, Clone, PartialEq)]
 pub struct RecordedEstimate {
     /// The robot.
     pub robot_id: String,
@@ -67,6 +70,12 @@ pub struct RecordedEstimate {
     pub ambiguous: bool,
     /// How the range was obtained.
     pub range_method: RangeMethod,
+    /// Server receive to publish, milliseconds (`timings.total_ms`).
+    pub server_total_ms: Option<f64>,
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
 }
 
 impl RecordedEstimate {
@@ -79,6 +88,24 @@ impl RecordedEstimate {
     }
 }
 
+impl From<&TargetEstimate> for RecordedEstimate {
+    /// The estimate as a recording gives it back.
+    fn from(e: &TargetEstimate) -> Self {
+        Self {
+            robot_id: e.robot_id.clone(),
+            frame_sequence: e.frame_sequence,
+            capture_ns: e.capture_ns,
+            state: e.state,
+            range_m: finite(e.range_m),
+            bearing_rad: finite(e.bearing_rad),
+            similarity: finite(e.similarity),
+            ambiguous: e.ambiguous,
+            range_method: e.range_method,
+            server_total_ms: finite(f64::from(e.timings.total_ms)),
+        }
+    }
+}
+
 /// The parts of a robot status a report needs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedStatus {
@@ -88,6 +115,23 @@ pub struct RecordedStatus {
     pub stamp_ns: u64,
     /// Commanded forward speed, m/s (`None` when not finite).
     pub commanded_m_per_s: Option<f64>,
+    /// Commanded turn rate, rad/s (`None` when not finite).
+    pub commanded_rad_per_s: Option<f64>,
+    /// Follow controller state.
+    pub controller: ControllerState,
+}
+
+impl From<&RobotStatus> for RecordedStatus {
+    /// The status as a recording gives it back.
+    fn from(s: &RobotStatus) -> Self {
+        Self {
+            robot_id: s.robot_id.clone(),
+            stamp_ns: s.stamp_ns,
+            commanded_m_per_s: finite(s.commanded.linear_m_per_s),
+            commanded_rad_per_s: finite(s.commanded.angular_rad_per_s),
+            controller: s.controller,
+        }
+    }
 }
 
 /// One message of the recording.
@@ -118,6 +162,8 @@ pub enum Decoded {
     },
     /// A robot status.
     Status(RecordedStatus),
+    /// The truth of one frame of a simulated run (its own topic).
+    Truth(Box<TruthLine>),
     /// An operator command.
     Command(Command),
     /// Anything else (telemetry, a frame's view or an image not yet complete, previews).
@@ -153,16 +199,56 @@ struct ImageView {
     data: String,
 }
 
+/// A target estimate's view (the reader does not insist on `timings`).
+#[derive(Debug, Deserialize)]
+struct EstimateView {
+    robot_id: String,
+    frame_sequence: u64,
+    capture_ns: u64,
+    state: TrackState,
+    range_m: Option<f64>,
+    bearing_rad: Option<f64>,
+    similarity: Option<f64>,
+    ambiguous: bool,
+    range_method: RangeMethod,
+    #[serde(default)]
+    timings: Option<TimingsView>,
+}
+
+#[derive(Debug, Deserialize)]
+struct TimingsView {
+    total_ms: Option<f64>,
+}
+
+impl From<EstimateView> for RecordedEstimate {
+    fn from(v: EstimateView) -> Self {
+        Self {
+            robot_id: v.robot_id,
+            frame_sequence: v.frame_sequence,
+            capture_ns: v.capture_ns,
+            state: v.state,
+            range_m: v.range_m,
+            bearing_rad: v.bearing_rad,
+            similarity: v.similarity,
+            ambiguous: v.ambiguous,
+            range_method: v.range_method,
+            server_total_ms: v.timings.and_then(|t| t.total_ms),
+        }
+    }
+}
+
 #[derive(Debug, Deserialize)]
 struct StatusView {
     robot_id: String,
     stamp_ns: u64,
     commanded: TwistView,
+    controller: ControllerState,
 }
 
 #[derive(Debug, Deserialize)]
 struct TwistView {
     linear_m_per_s: Option<f64>,
+    angular_rad_per_s: Option<f64>,
 }
 
 /// A frame whose view has been read, waiting for its images.
@@ -451,8 +537,9 @@ impl Entries {
             });
         }
         if schema == message_schema_name("TargetEstimate") {
-            let estimate: RecordedEstimate = serde_json::from_value(json(&message.data)?)
+            let estimate: EstimateView = serde_json::from_value(json(&message.data)?)
                 .map_err(|e| bad(format!("not a target estimate view: {e}")))?;
+            let estimate = RecordedEstimate::from(estimate);
             let replayed = topic.rsplit('/').next() == Some(REPLAY_CHUNK);
             return Ok(Decoded::Estimate { replayed, estimate });
         }
@@ -463,7 +550,14 @@ impl Entries {
                 robot_id: status.robot_id,
                 stamp_ns: status.stamp_ns,
                 commanded_m_per_s: status.commanded.linear_m_per_s,
+                commanded_rad_per_s: status.commanded.angular_rad_per_s,
+                controller: status.controller,
             }));
+        }
+        if schema == TRUTH_SCHEMA {
+            let truth: TruthLine = serde_json::from_slice(&message.data)
+                .map_err(|e| bad(format!("not a frame's truth: {e}")))?;
+            return Ok(Decoded::Truth(Box::new(truth)));
         }
         if schema == message_schema_name("Command") {
             let command: Command = serde_json::from_value(json(&message.data)?)
@@ -506,11 +600,8 @@ impl Iterator for Entries {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::recording::McapWriter;
-    use sf_shared::wire::{
-        AnyMessage, CommandAction, ControllerState, Pose2D, RobotStatus, StageTimings,
-        TargetEstimate, Twist2D,
-    };
+    use crate::McapWriter;
+    use sf_shared::wire::{AnyMessage, CommandAction, Pose2D, StageTimings, Twist2D};
     use std::io::Cursor;
 
     fn frame(sequence: u64, images: StereoImages) -> StereoFrame {
@@ -556,6 +647,32 @@ mod tests {
             ambiguous: false,
             range_method: RangeMethod::Keypoints,
             timings: StageTimings::default(),
+        }
+    }
+
+    fn truth() -> TruthLine {
+        TruthLine {
+            capture_ns: 1_700_000_000_123_000_001,
+            wall_ns: Some(1_700_000_000_500_000_000),
+            virtual_latency_ms: None,
+            frame: crate::truth::FrameRecord {
+                sequence: 1,
+                t_s: 0.0,
+                robot_x_m: 0.0,
+                robot_y_m: 0.0,
+                robot_heading_rad: 0.0,
+                robot_speed_mps: 0.0,
+                people: vec![crate::truth::PersonFrame {
+                    person: 0,
+                    x_m: 2.0,
+                    y_m: 0.5,
+                    range_m: 2.0,
+                    left_m: 0.5,
+                    distance_m: 2.06,
+                    visible: true,
+                    walking: false,
+                }],
+            },
         }
     }
 
@@ -611,6 +728,7 @@ mod tests {
         writer
             .write_estimate("follow/r1/target/replay", &estimate(2.4), 2000)
             .expect("replayed");
+        writer.write_truth("r1", &truth(), 2500).expect("truth");
         writer
             .attach_template("r1", "{\"t\":1}", 3000)
             .expect("attach");
@@ -624,6 +742,7 @@ mod tests {
         let mut estimates = Vec::new();
         let mut statuses = Vec::new();
         let mut commands = Vec::new();
+        let mut truths = Vec::new();
         for entry in recording.entries().expect("entries") {
             match entry.expect("entry").decoded {
                 Decoded::Frame { key, frame } => {
@@ -633,9 +752,11 @@ mod tests {
                 Decoded::Estimate { replayed, estimate } => estimates.push((replayed, estimate)),
                 Decoded::Status(s) => statuses.push(s),
                 Decoded::Command(c) => commands.push(c),
+                Decoded::Truth(t) => truths.push(*t),
                 Decoded::Other => {}
             }
         }
+        assert_eq!(truths, vec![truth()], "the truth reads back exactly");
         assert_eq!(
             frames,
             vec![
@@ -651,6 +772,13 @@ mod tests {
         assert!(!estimates[1].0);
         assert!(estimates[2].0, "the replay topic marks replayed estimates");
         assert_eq!(statuses[0].commanded_m_per_s, Some(0.4));
+        assert_eq!(statuses[0].commanded_rad_per_s, Some(0.0));
+        assert_eq!(statuses[0].controller, ControllerState::Idle);
+        assert_eq!(
+            estimates[0].1,
+            RecordedEstimate::from(&estimate(2.5)),
+            "an estimate reads back as the live one converts"
+        );
         assert_eq!(
             commands[0].action,
             CommandAction::EnrollTarget {

@@ -118,14 +118,11 @@ fn the_message_bound_holds_a_worst_case_stereo_pair_with_margin() {
     use opencv::prelude::*;
     let mut noise =
         Mat::new_rows_cols_with_default(480, 640, CV_8UC3, Scalar::all(0.0)).expect("image");
-    // xorshift64: uniform bytes, no structure for the JPEG coder to use.
-    let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    for byte in noise.data_bytes_mut().expect("continuous image") {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        *byte = (state >> 56) as u8;
-    }
+    // Seeded uniform bytes: no structure for the JPEG coder to use.
+    use rand::RngCore as _;
+    use rand::SeedableRng as _;
+    rand_chacha::ChaCha8Rng::seed_from_u64(0x9E37_79B9_7F4A_7C15)
+        .fill_bytes(noise.data_bytes_mut().expect("continuous image"));
     let mut jpeg = opencv::core::Vector::<u8>::new();
     let params = opencv::core::Vector::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, 100]);
     opencv::imgcodecs::imencode(".jpg", &noise, &mut jpeg, &params).expect("encode");

@@ -100,24 +100,7 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
         .await
         .expect("open publisher session");
     let keys = RobotKeys::new("mcap-r1").expect("robot id");
-    let frame = StereoFrame {
-        robot_id: "mcap-r1".into(),
-        run_id: 1,
-        sequence: 1,
-        left_capture_ns: 1_700_000_000_123_000_000,
-        right_capture_ns: 1_700_000_000_123_400_000,
-        camera: CameraSettings {
-            width_px: 640,
-            height_px: 480,
-            frame_rate_hz: 15.0,
-            jpeg_quality: 80,
-            exposure: None,
-        },
-        images: StereoImages::Pair {
-            left_jpeg: left_jpeg.clone(),
-            right_jpeg: right_jpeg.clone(),
-        },
-    };
+    let frame = stereo_frame("mcap-r1", left_jpeg.clone(), right_jpeg.clone());
     StreamPublisher::<StereoFrame>::declare(&session, &keys.stereo())
         .await
         .expect("stereo stream")
@@ -127,43 +110,13 @@ async fn a_recording_holds_compressed_images_and_json_messages_with_schemas() {
     StreamPublisher::<TargetEstimate>::declare(&session, &keys.target())
         .await
         .expect("target stream")
-        .put(&TargetEstimate {
-            robot_id: "mcap-r1".into(),
-            run_id: 1,
-            frame_sequence: 1,
-            capture_ns: frame.left_capture_ns,
-            state: TrackState::Tracking,
-            range_m: 3.5,
-            bearing_rad: 0.25,
-            sigma_range_m: 0.1,
-            sigma_bearing_rad: 0.01,
-            similarity: 0.9,
-            ambiguous: false,
-            range_method: RangeMethod::Centre,
-            timings: StageTimings::default(),
-        })
+        .put(&target("mcap-r1", frame.left_capture_ns))
         .await
         .expect("put target");
     StreamPublisher::<RobotStatus>::declare(&session, &keys.status())
         .await
         .expect("status stream")
-        .put(&RobotStatus {
-            robot_id: "mcap-r1".into(),
-            run_id: 1,
-            stamp_ns: 5,
-            pose: Pose2D::default(),
-            velocity: Twist2D::default(),
-            commanded: Twist2D::default(),
-            battery_v: 12.0,
-            stall_left: false,
-            stall_right: false,
-            bumpers: 0,
-            motors_enabled: true,
-            hardware_estop: false,
-            link_up: true,
-            controller: ControllerState::Idle,
-            stop_reason: None,
-        })
+        .put(&status("mcap-r1", 5))
         .await
         .expect("put status");
 
@@ -251,6 +204,24 @@ fn stereo_frame(robot: &str, left_jpeg: Vec<u8>, right_jpeg: Vec<u8>) -> StereoF
             left_jpeg,
             right_jpeg,
         },
+    }
+}
+
+fn target(robot: &str, capture_ns: u64) -> TargetEstimate {
+    TargetEstimate {
+        robot_id: robot.into(),
+        run_id: 1,
+        frame_sequence: 1,
+        capture_ns,
+        state: TrackState::Tracking,
+        range_m: 3.5,
+        bearing_rad: 0.25,
+        sigma_range_m: 0.1,
+        sigma_bearing_rad: 0.01,
+        similarity: 0.9,
+        ambiguous: false,
+        range_method: RangeMethod::Centre,
+        timings: StageTimings::default(),
     }
 }
 
@@ -367,21 +338,7 @@ async fn a_recording_carries_the_live_servers_foxglove_topics_and_schemas() {
     StreamPublisher::<TargetEstimate>::declare(&session, &keys.target())
         .await
         .expect("target stream")
-        .put(&TargetEstimate {
-            robot_id: robot.into(),
-            run_id: 1,
-            frame_sequence: 1,
-            capture_ns: frame.left_capture_ns,
-            state: TrackState::Tracking,
-            range_m: 3.5,
-            bearing_rad: 0.25,
-            sigma_range_m: 0.1,
-            sigma_bearing_rad: 0.01,
-            similarity: 0.9,
-            ambiguous: false,
-            range_method: RangeMethod::Centre,
-            timings: StageTimings::default(),
-        })
+        .put(&target(robot, frame.left_capture_ns))
         .await
         .expect("put target");
     let mut statuses = StreamPublisher::<RobotStatus>::declare(&session, &keys.status())

@@ -1,6 +1,6 @@
 //! The simulated scene as the agent's camera: lock-step pacing renders one
-//! frame period per frame, waits for each estimate, and logs the truth of
-//! every frame under its capture time.
+//! frame period per frame, waits for each estimate, and records the truth
+//! of every frame under its capture time.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -8,7 +8,8 @@ use std::time::Duration;
 use e2e_tests::workspace_root;
 use opencv::prelude::*;
 use robot_agent::capture::StereoSource;
-use sf_sim::report::build::{read_json_lines, TruthLine};
+use sf_sim::report::build::read_run;
+use sf_sim::scene::truth::RunRecorder;
 use sf_sim::scene::{
     default_asset_dirs, FixedPose, LockStepGate, Pacing, RobotPose, Scenario, SimStereoSource,
     World,
@@ -27,14 +28,15 @@ fn world(name: &str) -> Arc<World> {
 fn lock_step_advances_one_period_per_answered_frame() {
     let world = world("straight-stop-restart");
     let gate = LockStepGate::new(Duration::from_secs(30));
-    let truth_file = std::env::temp_dir().join(format!("sf-truth-{}.jsonl", std::process::id()));
+    let dir = tempfile::tempdir().expect("tempdir");
+    let recording = dir.path().join("run.mcap");
+    let recorder = RunRecorder::create(&recording, "r1").expect("recording");
     let mut camera = SimStereoSource::new(
         Arc::clone(&world),
         Box::new(FixedPose(RobotPose::default())),
         Pacing::LockStep(gate.clone()),
     )
-    .with_truth_file(&truth_file)
-    .expect("truth file");
+    .with_recorder(recorder.clone());
     let log = camera.truth_log();
     let mut stamps = Vec::new();
     for _ in 0..3 {
@@ -45,10 +47,15 @@ fn lock_step_advances_one_period_per_answered_frame() {
         // The "perception server" answers this frame.
         gate.answered(pair.left_capture_ns);
     }
-    let records = log.records();
+    recorder.finish().expect("finish");
+    // The truth went to the recording, one message per frame.
+    let records = read_run(&recording)
+        .unwrap_or_else(|err| panic!("{err}"))
+        .truth;
     assert_eq!(records.len(), 3);
-    for (i, (ns, record)) in records.iter().enumerate() {
-        assert_eq!(*ns, stamps[i]);
+    for (i, line) in records.iter().enumerate() {
+        let record = &line.frame;
+        assert_eq!(line.capture_ns, stamps[i]);
         assert_eq!(record.sequence, i as u64);
         assert!((record.t_s - i as f64 * 0.1).abs() < 1e-9, "{record:?}");
         // The target stands 2.5 m ahead for the first 4 s.
@@ -58,17 +65,9 @@ fn lock_step_advances_one_period_per_answered_frame() {
     }
     assert_eq!(log.sequence_of(stamps[1]), Some(1));
     assert_eq!(log.len(), 3);
-    assert_eq!(log.latest_t_s(), Some(records[2].1.t_s));
+    assert_eq!(log.latest_t_s(), Some(records[2].frame.t_s));
     assert_eq!(log.lockstep_timeouts(), 0);
     assert!(camera.describe().contains("lock-step"));
-    // The same truth went to the file, one JSON line per frame.
-    let lines: Vec<TruthLine> = read_json_lines(&truth_file).unwrap_or_else(|err| panic!("{err}"));
-    let _ = std::fs::remove_file(&truth_file);
-    assert_eq!(lines.len(), 3);
-    for (line, (ns, record)) in lines.iter().zip(&records) {
-        assert_eq!(line.capture_ns, *ns);
-        assert_eq!(&line.frame, record);
-    }
 }
 
 #[test]

@@ -35,24 +35,11 @@ const FORGED_QUALITY: u8 = 13;
 const DEADLINE: Duration = Duration::from_secs(30);
 
 /// A private directory under the system temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new() -> Self {
-        let path = std::env::temp_dir().join(format!(
-            "sf-tls-acl-{}-{}",
-            std::process::id(),
-            sf_shared::unix_time_ns()
-        ));
-        std::fs::create_dir_all(&path).expect("create temp dir");
-        Self(path)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
+fn temp_dir() -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix("sf-tls-acl-")
+        .tempdir()
+        .expect("create temp dir")
 }
 
 /// Makes the certificates `names` with a new CA in `dir`, or `None` (and a
@@ -291,8 +278,8 @@ fn drain(
 async fn only_authorised_certificates_exchange_frames_targets_and_commands() {
     // TLS and ACL failures are only explained in zenoh's log (RUST_LOG=zenoh=debug).
     zenoh::init_log_from_env_or("error");
-    let dir = TempDir::new();
-    let certs: PathBuf = dir.0.join("tls");
+    let dir = temp_dir();
+    let certs: PathBuf = dir.path().join("tls");
     let robot_a_cn = robot_cn(ROBOT);
     let robot_b_cn = robot_cn(OTHER_ROBOT);
     let roles = [
@@ -307,10 +294,10 @@ async fn only_authorised_certificates_exchange_frames_targets_and_commands() {
         return;
     }
     // An "operator" certificate from some other CA.
-    let rogue = dir.0.join("rogue");
+    let rogue = dir.path().join("rogue");
     make_certs(&rogue, &["operator"]).expect("openssl was there a moment ago");
     let port = sf_shared::session::free_loopback_port().expect("free port");
-    let router = zenoh::open(router_config(&dir.0, &certs, port))
+    let router = zenoh::open(router_config(dir.path(), &certs, port))
         .await
         .expect("open the secure router");
     let open_client = |file: &'static str, cn: Option<&str>| {
@@ -671,8 +658,8 @@ fn readable_by(user: &str, file: &Path) -> bool {
 /// gives the key to the units' service user alone.
 #[test]
 fn make_certs_gives_only_routers_server_certificates_and_keeps_every_key_private() {
-    let dir = TempDir::new();
-    let certs = dir.0.join("tls");
+    let dir = temp_dir();
+    let certs = dir.path().join("tls");
     // The documented command with its default set of nodes.
     if make_certs(&certs, &[]).is_none() {
         return;
@@ -759,7 +746,7 @@ fn make_certs_gives_only_routers_server_certificates_and_keeps_every_key_private
         return;
     }
     // `stereo-follow` does not exist on a build machine: `nobody` stands in.
-    let dest = dir.0.join("etc/stereo-follow/tls");
+    let dest = dir.path().join("etc/stereo-follow/tls");
     let install = |from: &Path| {
         Command::new("bash")
             .arg(&script)
@@ -797,14 +784,14 @@ fn make_certs_gives_only_routers_server_certificates_and_keeps_every_key_private
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stolen_robot_key_cannot_pose_as_the_router() {
     zenoh::init_log_from_env_or("error");
-    let dir = TempDir::new();
-    let certs: PathBuf = dir.0.join("tls");
+    let dir = temp_dir();
+    let certs: PathBuf = dir.path().join("tls");
     let robot_a_cn = robot_cn(ROBOT);
     if make_certs(&certs, &["router", &robot_a_cn, "operator"]).is_none() {
         return;
     }
     let genuine_port = sf_shared::session::free_loopback_port().expect("free port");
-    let genuine = zenoh::open(router_config(&dir.0, &certs, genuine_port))
+    let genuine = zenoh::open(router_config(dir.path(), &certs, genuine_port))
         .await
         .expect("open the genuine router");
     let client = zenoh::open(client_config(
@@ -818,7 +805,7 @@ async fn a_stolen_robot_key_cannot_pose_as_the_router() {
     client.close().await.expect("close");
 
     let port = sf_shared::session::free_loopback_port().expect("free port");
-    let mut fake = router_config(&dir.0, &certs, port);
+    let mut fake = router_config(dir.path(), &certs, port);
     let tls = "transport/link/tls";
     set(
         &mut fake,
@@ -910,8 +897,8 @@ async fn with_the_shipped_default_an_unauthenticated_peer_can_neither_command_no
     use sf_shared::config::ZenohSettings;
 
     zenoh::init_log_from_env_or("error");
-    let dir = TempDir::new();
-    let certs: PathBuf = dir.0.join("tls");
+    let dir = temp_dir();
+    let certs: PathBuf = dir.path().join("tls");
     if make_certs(&certs, &[]).is_none() {
         return;
     }
@@ -940,13 +927,13 @@ async fn with_the_shipped_default_an_unauthenticated_peer_can_neither_command_no
         .expect("open the secure router");
     let robot_settings = installed_settings(
         agent.zenoh.clone(),
-        &dir.0,
+        dir.path(),
         &certs.join(format!("robot-agent-{robot_id}")),
         port,
     );
     let server_settings = installed_settings(
         server.zenoh.clone(),
-        &dir.0,
+        dir.path(),
         &certs.join("perception-server"),
         port,
     );

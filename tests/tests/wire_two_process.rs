@@ -10,11 +10,9 @@ use std::time::Duration;
 
 use e2e_tests::{real_image, workspace_binary, KillOnDrop};
 
+/// The tap's fingerprint of an image, as it prints it.
 fn fnv1a(bytes: &[u8]) -> String {
-    let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
-    });
-    format!("{hash:016x}")
+    format!("{:016x}", sf_shared::fnv1a(bytes))
 }
 
 /// Lines of a child's stream, readable with a timeout.

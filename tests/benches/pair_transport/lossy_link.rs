@@ -89,18 +89,17 @@ impl LinkCounters {
     }
 }
 
-/// splitmix64: a seeded, reproducible loss pattern without a rand dependency.
+/// A seeded, reproducible loss pattern.
 #[derive(Debug)]
-struct Rng(u64);
+struct Rng(rand_chacha::ChaCha8Rng);
 
 impl Rng {
+    fn new(seed: u64) -> Self {
+        Self(rand::SeedableRng::seed_from_u64(seed))
+    }
+
     fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
+        rand::Rng::gen(&mut self.0)
     }
 }
 
@@ -189,7 +188,7 @@ impl LossyLink {
         let shared = link.shared.clone();
         let tasks = link.tasks.clone();
         link.spawn(async move {
-            let mut rng = Rng(seed);
+            let mut rng = Rng::new(seed);
             let mut free_at = Instant::now();
             let mut clients: HashMap<SocketAddr, mpsc::Sender<(Instant, Vec<u8>)>> = HashMap::new();
             let mut buf = vec![0u8; 65_536];
@@ -317,7 +316,7 @@ async fn udp_back_channel(
         }
     });
     let reverse = tokio::spawn(async move {
-        let mut rng = Rng(seed);
+        let mut rng = Rng::new(seed);
         let mut buf = vec![0u8; 65_536];
         while let Ok(len) = back.recv(&mut buf).await {
             let mut at = Instant::now();

@@ -25,13 +25,15 @@ stage() {
 # A test whose input (model, image, tool) is missing fails instead of passing
 # with a SKIP line (docs/setup.md); SF_REQUIRE_INPUTS=0 opts out.
 export SF_REQUIRE_INPUTS=${SF_REQUIRE_INPUTS:-1}
-stage setup bash deploy/setup.sh
-[[ -x $HOME/.cargo/bin/cargo ]] && export PATH="$HOME/.cargo/bin:$PATH"
 if [[ ${CI:-} == true ]]; then
     # A one-shot build in a fresh clone gains nothing from incremental caches.
+    # Set before setup: setup builds the workspace's binaries (for the masks),
+    # and the build stage must find them fresh, not rebuild them.
     export CARGO_INCREMENTAL=0
     export CARGO_TERM_COLOR=never
 fi
+stage setup bash deploy/setup.sh
+[[ -x $HOME/.cargo/bin/cargo ]] && export PATH="$HOME/.cargo/bin:$PATH"
 
 stage fmt cargo fmt --all -- --check
 stage clippy cargo clippy --workspace --all-targets -- -D warnings

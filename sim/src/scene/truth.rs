@@ -67,7 +67,7 @@ impl RunRecorder {
         let mut result = f(writer);
         if frame {
             inner.frames += 1;
-            if result.is_ok() && inner.frames % FLUSH_EVERY_FRAMES == 0 {
+            if result.is_ok() && inner.frames.is_multiple_of(FLUSH_EVERY_FRAMES) {
                 result = writer.flush();
             }
         }

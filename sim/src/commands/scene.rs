@@ -604,7 +604,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     use robot_agent::agent::{run_agent_with, AgentConfig, AgentOptions, SharedClock, SystemClock};
     use robot_agent::capture::StereoSource;
     use robot_agent::pioneer::{PioneerHandle, SerialOpener};
-    use sf_sim_pioneer::{PtySim, SimClock, SimConfig};
+    use sf_sim_pioneer::{OdometryErrors, PtySim, SimClock, SimConfig};
 
     let mut cfg: AgentConfig = match &args.config {
         Some(path) => sf_shared::config::load_toml(path)?,
@@ -670,7 +670,12 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         Some(_) => Arc::new(LockStepClock(clock.clone())),
         None => Arc::new(SystemClock),
     };
-    let sim = PtySim::spawn_with_clock(SimConfig::default(), None, clock.clone())
+    // A skid-steer's odometry: slip in turns, heading drift (seeded).
+    let sim_config = SimConfig {
+        odometry: OdometryErrors::pioneer_3at(world.scenario().seed),
+        ..SimConfig::default()
+    };
+    let sim = PtySim::spawn_with_clock(sim_config, None, clock.clone())
         .context("starting the simulated Pioneer on a pty")?;
     cfg.pioneer.port = sim.slave_path().to_path_buf();
     let handle = PioneerHandle::spawn_with_clock(
@@ -786,6 +791,21 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
             }
         })
     });
+    // The sonar hears the scenario's walls and its people where they are at
+    // the newest frame: the agent gets only the SIP's ranges, as on a robot.
+    let sonar_task = {
+        let sim = sim.handle().clone();
+        let truth_log = truth_log.clone();
+        let world = Arc::clone(&world);
+        tokio::spawn(async move {
+            loop {
+                let t_s = truth_log.latest_t_s().unwrap_or(0.0);
+                let scene = world.scenario().sonar_scene(t_s);
+                sim.lock().set_sonar_scene(Some(scene));
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        })
+    };
     eprintln!(
         "sf-sim run: {} on a simulated Pioneer ({}), {:.0} s at {} Hz, {}; truth in {}",
         world.scenario().name,
@@ -822,6 +842,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     if let Some(task) = noise_task {
         task.abort();
     }
+    sonar_task.abort();
     let counter = |name: &str| summary.counters.get(name).copied().unwrap_or(0);
     eprintln!(
         "sf-sim run: {} frames in {:.1} s wall, {:.1} s virtual ({} lock-step timeouts, {} frames damaged, link losses {}, server losses {})",

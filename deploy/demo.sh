@@ -25,6 +25,13 @@
 # CPU (slower than real time on a small one; docs/simulation.md). Each
 # estimate still arrives a virtual perception latency after its capture:
 # the server's measured per-pair time, or --virtual-latency-ms MS.
+#
+# SF_METHOD=paper runs the paper's pipeline instead of ours ([server]
+# method = "paper", template enrolled with --paper; docs/fusion.md).
+# SF_BIN=DIR takes the binaries from DIR and skips the build
+# (deploy/compare-methods.sh builds once for all its runs).
+# SF_WORKER_STALL_S=S: the server's worker_stall_s (default 10; a heavily
+# loaded machine can take longer than that over the first pair).
 set -Eeuo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -79,9 +86,19 @@ cleanup() {
 }
 trap cleanup EXIT
 
-echo "demo: building (the dev profile the tests use; see $OUT/build.log)"
-cargo build --workspace --bins >"$OUT/build.log" 2>&1 || fail "cargo build; see $OUT/build.log"
-BIN="$ROOT/target/debug"
+METHOD="${SF_METHOD:-ours}"
+case "$METHOD" in
+ours) ENROLL_METHOD=() ;;
+paper) ENROLL_METHOD=(--paper) ;;
+*) fail "SF_METHOD=$METHOD: expected ours or paper" ;;
+esac
+if [[ -n ${SF_BIN:-} ]]; then
+    BIN="$SF_BIN"
+else
+    echo "demo: building (the dev profile the tests use; see $OUT/build.log)"
+    cargo build --workspace --bins >"$OUT/build.log" 2>&1 || fail "cargo build; see $OUT/build.log"
+    BIN="$ROOT/target/debug"
+fi
 [[ -f $ROOT/models/openpose-mobilenet-thin.onnx ]] || fail "models/openpose-mobilenet-thin.onnx missing: run bash deploy/setup.sh"
 
 "$BIN/sf-sim" check "$SCENARIO" || fail "scenario $SCENARIO does not load"
@@ -90,7 +107,7 @@ echo "demo: [1/4] enrolling the target from the robot's first view"
 "$BIN/sf-sim" render "$SCENARIO" --at-s 0 --x-m 0 --out "$OUT/first-frame" >"$OUT/first-frame.log" ||
     fail "scene render; see $OUT/first-frame.log"
 "$BIN/perception-server" enroll --image "$OUT/first-frame/left.png" --out "$OUT/templates/$ROBOT.json" \
-    >"$OUT/enroll.log" 2>&1 || fail "perception-server enroll; see $OUT/enroll.log"
+    "${ENROLL_METHOD[@]}" >"$OUT/enroll.log" 2>&1 || fail "perception-server enroll; see $OUT/enroll.log"
 echo "demo:   $(tail -n 1 "$OUT/enroll.log")"
 
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
@@ -100,6 +117,8 @@ ENDPOINT="tcp/127.0.0.1:$(free_port)"
 RECORDER_ENDPOINT="tcp/127.0.0.1:$(free_port)"
 cat >"$OUT/server.toml" <<EOF
 [server]
+method = "$METHOD"
+worker_stall_s = ${SF_WORKER_STALL_S:-10}
 robots = ["$ROBOT"]
 template_dir = "templates"
 EOF
@@ -156,7 +175,7 @@ wait "$SERVER" 2>/dev/null || true
 
 echo "demo: [4/4] report"
 "$BIN/sf-sim" report --scenario "$SCENARIO" --truth "$OUT/truth.jsonl" --events "$OUT/events.jsonl" \
-    --component "perception-server run (OpenPose mobilenet_thin, ONNX Runtime CPU)" \
+    --component "perception-server run (OpenPose mobilenet_thin, ONNX Runtime CPU; method $METHOD)" \
     --component "robot-agent follow loop + ARCOS driver over a pty to the simulated Pioneer 3-AT" \
     --component "zenoh on loopback" \
     --component "simulated stereo cameras (real photos, exact pinhole geometry)" \

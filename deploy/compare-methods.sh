@@ -51,7 +51,7 @@ for scenario in "${SCENARIOS[@]}"; do
     for method in ours paper; do
         echo "compare: $scenario, $method"
         log="$OUT/$scenario-$method.log"
-        if SF_CONSOLE=0 SF_METHOD=$method SF_BIN="$OUT/bin" bash deploy/demo.sh "$scenario" --lock-step --virtual-latency-ms "$LATENCY_MS" >"$log" 2>&1; then
+        if SF_CONSOLE=0 SF_METHOD=$method SF_BIN="$OUT/bin" SF_WORKER_STALL_S=120 bash deploy/demo.sh "$scenario" --lock-step --virtual-latency-ms "$LATENCY_MS" >"$log" 2>&1; then
             run="$(sed -n 's/^demo: done; \(.*\)\/{.*/\1/p' "$log" | tail -n 1)"
             cp "$run/report.json" "$OUT/$scenario-$method.json"
             cp "$run/summary.txt" "$OUT/$scenario-$method.summary.txt" 2>/dev/null || true

@@ -15,7 +15,8 @@
 #     through the real ARCOS serial driver over a pseudo-terminal, with the
 #     simulated stereo cameras rendering real photographed people from the
 #     robot's true pose (sim/src/scene, docs/simulation.md);
-#   - sf-sim record: every estimate and robot status, as JSON lines;
+#     it records the run as MCAP (run.mcap: the truth of every frame, every
+#     estimate and robot status; the format of perception-server record);
 #   - sf-sim report: report.json, range.png (distance vs time with
 #     undetected spans shaded, as the paper's Fig. 11, plus commanded speed),
 #     trajectory.png (top view) and summary.txt.
@@ -112,9 +113,6 @@ echo "demo:   $(tail -n 1 "$OUT/enroll.log")"
 
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 ENDPOINT="tcp/127.0.0.1:$(free_port)"
-# The recorder listens too: zenoh peers that do not listen only hear the
-# peer they connect to, and the recorder must hear both nodes.
-RECORDER_ENDPOINT="tcp/127.0.0.1:$(free_port)"
 cat >"$OUT/server.toml" <<EOF
 [server]
 method = "$METHOD"
@@ -131,12 +129,6 @@ echo "demo: [2/4] perception server on $ENDPOINT"
 "$BIN/perception-server" run --config "$OUT/server.toml" --listen "$ENDPOINT" >"$OUT/server.log" 2>&1 &
 SERVER=$!
 PIDS+=("$SERVER")
-"$BIN/sf-sim" record --robot "$ROBOT" --connect "$ENDPOINT" --listen "$RECORDER_ENDPOINT" \
-    --out "$OUT/events.jsonl" \
-    2>"$OUT/record.log" &
-RECORDER=$!
-PIDS+=("$RECORDER")
-for _ in $(seq 100); do grep -q subscribed "$OUT/record.log" 2>/dev/null && break; sleep 0.1; done
 kill -0 "$SERVER" 2>/dev/null || fail "perception-server exited; see $OUT/server.log"
 
 # The operator's view (docs/operator.md): Foxglove WebSocket server and the
@@ -164,17 +156,15 @@ fi
 echo "demo: [3/4] agent + simulated Pioneer + simulated cameras: scenario $NAME ${LOCK_STEP[*]:-(real time)}"
 RUST_LOG=warn,robot_agent=info,sf_sim=info "$BIN/sf-sim" run --scenario "$SCENARIO" --robot-id "$ROBOT" \
     --config "$OUT/agent.toml" \
-    --connect "$ENDPOINT" --connect "$RECORDER_ENDPOINT" "${AGENT_CONSOLE[@]}" \
-    --truth "$OUT/truth.jsonl" --follow "${LOCK_STEP[@]}" "${LATENCY[@]}" >"$OUT/agent.log" 2>&1 ||
+    --connect "$ENDPOINT" "${AGENT_CONSOLE[@]}" \
+    --record "$OUT/run.mcap" --follow "${LOCK_STEP[@]}" "${LATENCY[@]}" >"$OUT/agent.log" 2>&1 ||
     fail "sf-sim run; see $OUT/agent.log"
 echo "demo:   $(tail -n 1 "$OUT/agent.log")"
-kill -INT "$RECORDER" 2>/dev/null || true
-wait "$RECORDER" 2>/dev/null || true
 kill -INT "$SERVER" 2>/dev/null || true
 wait "$SERVER" 2>/dev/null || true
 
 echo "demo: [4/4] report"
-"$BIN/sf-sim" report --scenario "$SCENARIO" --truth "$OUT/truth.jsonl" --events "$OUT/events.jsonl" \
+"$BIN/sf-sim" report --scenario "$SCENARIO" --recording "$OUT/run.mcap" \
     --component "perception-server run (OpenPose mobilenet_thin, ONNX Runtime CPU; method $METHOD)" \
     --component "robot-agent follow loop + ARCOS driver over a pty to the simulated Pioneer 3-AT" \
     --component "zenoh on loopback" \

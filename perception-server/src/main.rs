@@ -43,13 +43,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    sf_shared::cli::init_logging();
     let cli = Cli::parse();
     let (name, result) = match cli.command {
         Command::Detect(args) => (
@@ -68,13 +62,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => ("replay", commands::replay::run(args)),
         Command::Report(args) => ("report", commands::report::run(args)),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(err) => {
-            eprintln!("perception-server {name}: {err:#}");
-            ExitCode::from(2)
-        }
-    }
+    sf_shared::cli::exit_code(&format!("perception-server {name}"), result)
 }
 
 /// Prints a command's result; a reader that stops early (`| head`) is not an error.

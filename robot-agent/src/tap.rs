@@ -145,29 +145,15 @@ fn message_json(message: &AnyMessage) -> Value {
             StereoImages::Left(jpeg) => (Some(jpeg), None),
             StereoImages::Right(jpeg) => (None, Some(jpeg)),
         };
-        view["left_jpeg_fnv1a"] = json!(left.map(|j| format!("{:016x}", fnv1a(j))));
-        view["right_jpeg_fnv1a"] = json!(right.map(|j| format!("{:016x}", fnv1a(j))));
+        view["left_jpeg_fnv1a"] = json!(left.map(|j| format!("{:016x}", sf_shared::fnv1a(j))));
+        view["right_jpeg_fnv1a"] = json!(right.map(|j| format!("{:016x}", sf_shared::fnv1a(j))));
     }
     view
-}
-
-/// FNV-1a 64 of a byte string: a cheap fingerprint so a tap line proves that
-/// an image arrived intact without printing it.
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |hash, b| {
-        (hash ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
-    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn fnv1a_matches_reference_vectors() {
-        assert_eq!(fnv1a(b""), 0xcbf2_9ce4_8422_2325);
-        assert_eq!(fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
-    }
 
     #[test]
     fn rates_need_two_arrivals_and_count_intervals() {

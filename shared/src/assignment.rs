@@ -18,14 +18,14 @@ use std::collections::{BTreeMap, BTreeSet};
 
 /// The rendezvous weight of `server` for `robot`.
 pub fn weight(server: &str, robot: &str) -> u64 {
-    let hash = server
-        .bytes()
-        .chain(std::iter::once(0))
-        .chain(robot.bytes())
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-        });
-    splitmix64(hash)
+    use std::hash::Hasher as _;
+    // FNV-1a over `server`, a zero byte and `robot` ([`crate::fnv1a`] of
+    // their concatenation).
+    let mut hasher = fnv::FnvHasher::default();
+    hasher.write(server.as_bytes());
+    hasher.write(&[0]);
+    hasher.write(robot.as_bytes());
+    splitmix64(hasher.finish())
 }
 
 fn splitmix64(mut z: u64) -> u64 {

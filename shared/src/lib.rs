@@ -9,6 +9,8 @@
 #![deny(missing_docs)]
 
 pub mod assignment;
+#[cfg(feature = "cli")]
+pub mod cli;
 pub mod config;
 #[cfg(feature = "zenoh")]
 pub mod fleet;
@@ -53,4 +55,24 @@ pub fn unix_time_ns() -> u64 {
 )]
 pub fn monotonic_now() -> std::time::Instant {
     std::time::Instant::now()
+}
+
+/// FNV-1a 64 of a byte string (the `fnv` crate's): a cheap fingerprint that
+/// is the same in every build, e.g. so a tap line proves that an image
+/// arrived intact without printing it.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    use std::hash::Hasher as _;
+    let mut hasher = fnv::FnvHasher::default();
+    hasher.write(bytes);
+    hasher.finish()
+}
+
+#[cfg(test)]
+mod fnv_tests {
+    #[test]
+    fn fnv1a_matches_reference_vectors() {
+        assert_eq!(super::fnv1a(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(super::fnv1a(b"a"), 0xaf63_dc4c_8601_ec8c);
+        assert_eq!(super::fnv1a(b"foobar"), 0x8594_4171_f739_67e8);
+    }
 }

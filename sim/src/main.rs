@@ -23,44 +23,21 @@ enum Command {
     /// pose network's skeleton) into test-data/masks/; setup runs it.
     Masks(sf_sim::commands::masks::Args),
     /// The scene tools: check and render scenarios, run the agent in
-    /// simulation, record a run, build its report, send a command.
+    /// simulation (recording the run), build its report, send a command.
     #[command(flatten)]
     Scene(sf_sim::commands::scene::Action),
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-            Command::Masks(args) => sf_sim::commands::masks::run(args),
-        .with_writer(std::io::stderr)
-        .init();
+    sf_shared::cli::init_logging();
     let cli = Cli::parse();
-    let runtime = match tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-    {
-        Ok(rt) => rt,
-        Err(err) => {
-            eprintln!("sf-sim: cannot start the async runtime: {err}");
-            return ExitCode::from(2);
-        }
-    };
-    let result = runtime.block_on(async {
+    sf_shared::cli::run_async("sf-sim", async {
         match cli.command {
             Command::Pioneer(args) => sf_sim::commands::pioneer::run(args).await,
+            Command::Masks(args) => sf_sim::commands::masks::run(args),
             Command::Scene(action) => {
                 sf_sim::commands::scene::run(sf_sim::commands::scene::Args { action }).await
             }
         }
-    });
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(err) => {
-            eprintln!("sf-sim: {err:#}");
-            ExitCode::from(2)
-        }
-    }
+    })
 }

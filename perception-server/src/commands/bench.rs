@@ -34,6 +34,7 @@ use opencv::core::{Mat, Scalar, Size};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc};
 use sf_shared::geometry::PinholeRig;
+use sf_shared::test_support::workspace_root;
 use sf_shared::wire::{self, CameraSettings, StageTimings, StereoFrame, StereoImages, TrackState};
 
 use super::progress::Progress;
@@ -89,11 +90,6 @@ pub struct Args {
     /// Skip the input-size table.
     #[arg(long)]
     pub skip_sizes: bool,
-}
-
-fn workspace_root() -> PathBuf {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    manifest.parent().unwrap_or(manifest).to_path_buf()
 }
 
 fn find_image(file: &str) -> Result<PathBuf> {
@@ -637,28 +633,6 @@ fn run_peer(args: &Args, images: &[PathBuf]) -> Result<PeerRun> {
     Ok(run)
 }
 
-/// A scratch folder removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new() -> Result<Self> {
-        let nanos = sf_shared::unix_time_ns();
-        let path = std::env::temp_dir().join(format!("sf-bench-{}-{nanos}", std::process::id()));
-        std::fs::create_dir_all(&path).with_context(|| format!("creating {}", path.display()))?;
-        Ok(Self(path))
-    }
-
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn peak_rss_kb() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     status
@@ -775,7 +749,10 @@ pub fn run(args: Args) -> Result<()> {
 
     // Images for the peer: each pair's left and right of the photo set and
     // of the scenario at 2 m and 5 m straight ahead.
-    let dir = TempDir::new()?;
+    let dir = tempfile::Builder::new()
+        .prefix("sf-bench-")
+        .tempdir()
+        .context("creating a scratch folder for the peer's images")?;
     let mut peer_images = Vec::new();
     for set in &sets {
         for pair in &set.pairs {

@@ -1,23 +1,22 @@
-//! The simulated world's tools (`sf-sim check|render|record|report|send|run`).
+//! The simulated world's tools (`sf-sim check|render|report|send|run`).
 //!
 //! - `check`: parse, validate and load scenarios (their photos and backdrop);
 //! - `render`: write what the cameras see at one time from one pose, with
 //!   the truth, for looking at and for `perception-server detect`;
-//! - `record`: write every target estimate and robot status of one robot
-//!   seen on zenoh as JSON lines with their arrival time (the report's input);
-//! - `report`: turn a run's truth and recorded events into `report.json`,
+//! - `report`: turn a run's recording (its truth, estimates and statuses)
+//!   into `report.json`,
 //!   `range.png`, `trajectory.png` and `summary.txt`;
 //! - `send`: send one operator command to a robot (start/stop following,
 //!   enrol, e-stop);
 //! - `run`: the real agent loop in simulation: a simulated Pioneer on a pty
 //!   behind the real serial driver, the scenario's cameras following its true
-//!   pose, the truth of every frame written to a file; `--lock-step` makes
+//!   pose, the truth of every frame and the estimates and statuses it sees
+//!   recorded as MCAP (`--record`, `perception-server record`'s format); `--lock-step` makes
 //!   each frame wait for the previous frame's estimate, on a virtual clock
 //!   shared by the simulated Pioneer, the agent and the cameras (the run
 //!   does not depend on the CPU's speed); fault injection: damaged frames
 //!   (`--corrupt-frames`) and serial noise (`--serial-noise`).
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
@@ -25,14 +24,12 @@ use opencv::core::{Mat, Vector};
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
 use sf_shared::unix_time_ns;
-use sf_shared::wire::{self, Command, CommandAction, MessageKind, RobotStatus, TargetEstimate};
+use sf_shared::wire::{self, Command, CommandAction, MessageKind, TargetEstimate};
 
-use crate::report::build::{
-    assemble, read_json_lines, write_outputs, Event, EventLine, RecordedEstimate, RecordedStatus,
-    TruthLine,
-};
+use crate::report::build::{assemble, read_run, write_outputs};
 use crate::report::DEFAULT_GOAL_M;
 use crate::scene::source::{frame_record, RobotTruth};
+use crate::scene::truth::RunRecorder;
 use crate::scene::{default_asset_dirs, RobotPose, Scenario, World};
 
 /// Arguments of the scene tools.
@@ -75,21 +72,6 @@ pub enum Action {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Record a robot's estimates and status from zenoh as JSON lines.
-    Record {
-        /// Robot id.
-        #[arg(long)]
-        robot: String,
-        /// Endpoint to connect to (repeatable).
-        #[arg(short = 'e', long = "connect")]
-        connect: Vec<String>,
-        /// Endpoint to listen on (repeatable).
-        #[arg(short = 'l', long = "listen")]
-        listen: Vec<String>,
-        /// Output file (JSON lines).
-        #[arg(long)]
-        out: PathBuf,
-    },
     /// Send one operator command to a robot.
     Send {
         /// Robot id.
@@ -105,19 +87,16 @@ pub enum Action {
         #[arg(long)]
         person: Option<u32>,
     },
-    /// The agent in simulation: sim Pioneer, sim cameras, truth file.
+    /// The agent in simulation: sim Pioneer, sim cameras, the run recorded.
     Run(SimRunArgs),
-    /// Build a run's report from its truth and recorded events.
+    /// Build a run's report from its recording.
     Report {
         /// The run's scenario file.
         #[arg(long)]
         scenario: PathBuf,
-        /// Truth file the simulated cameras wrote.
+        /// The recording `sf-sim run --record` wrote (MCAP).
         #[arg(long)]
-        truth: PathBuf,
-        /// Events file `scene record` wrote (missing: a run without estimates).
-        #[arg(long)]
-        events: Option<PathBuf>,
+        recording: PathBuf,
         /// Follow distance goal, metres.
         #[arg(long, default_value_t = DEFAULT_GOAL_M)]
         goal_m: f64,
@@ -254,12 +233,6 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             behind_m,
             out,
         } => render(&scenario, at_s, x_m, y_m, heading_deg, behind_m, &out),
-        Action::Record {
-            robot,
-            connect,
-            listen,
-            out,
-        } => record(&robot, connect, listen, &out).await,
         Action::Send {
             robot,
             connect,
@@ -269,8 +242,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         Action::Run(args) => sim_run(args).await,
         Action::Report {
             scenario,
-            truth,
-            events,
+            recording,
             goal_m,
             frame_rate_hz,
             components,
@@ -278,8 +250,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         } => report(
             &scenario,
             frame_rate_hz,
-            &truth,
-            events.as_deref(),
+            &recording,
             goal_m,
             components,
             &out,
@@ -405,102 +376,24 @@ fn render(
     Ok(())
 }
 
-async fn record(
-    robot: &str,
-    connect: Vec<String>,
-    listen: Vec<String>,
-    out: &Path,
-) -> anyhow::Result<()> {
-    let keys = RobotKeys::new(robot)?;
-    let settings = ZenohSettings {
-        connect,
-        listen,
-        ..ZenohSettings::default()
-    };
-    let session = sf_shared::session::open(&settings).await?;
-    let subscribe = |key: String| {
-        let session = session.clone();
-        async move {
-            session
-                .declare_subscriber(key.as_str())
-                .await
-                .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
-        }
-    };
-    let targets = subscribe(keys.target()).await?;
-    let statuses = subscribe(keys.status()).await?;
-    let mut file = std::io::BufWriter::new(
-        std::fs::File::create(out).with_context(|| format!("creating {}", out.display()))?,
-    );
-    eprintln!(
-        "sf-sim record: subscribed to {} and {}",
-        keys.target(),
-        keys.status()
-    );
-    let mut stop = Box::pin(shutdown_signal());
-    let mut undecodable = 0u64;
-    loop {
-        let event = tokio::select! {
-            _ = &mut stop => break,
-            sample = targets.recv_async() => {
-                let Ok(sample) = sample else { break };
-                wire::decode::<TargetEstimate>(&sample.payload().to_bytes()).map(|e| Event::Estimate(RecordedEstimate::from(&e)))
-            }
-            sample = statuses.recv_async() => {
-                let Ok(sample) = sample else { break };
-                wire::decode::<RobotStatus>(&sample.payload().to_bytes()).map(|s| Event::Status(RecordedStatus::from(&s)))
-            }
-        };
-        let recv_ns = unix_time_ns();
-        match event {
-            Ok(event) => {
-                let line = serde_json::to_string(&EventLine { recv_ns, event })?;
-                writeln!(file, "{line}").with_context(|| format!("writing {}", out.display()))?;
-                file.flush()
-                    .with_context(|| format!("writing {}", out.display()))?;
-            }
-            Err(err) => {
-                undecodable += 1;
-                tracing::warn!("skipping an undecodable sample: {err}");
-            }
-        }
-    }
-    eprintln!("sf-sim record: stopped ({undecodable} undecodable samples skipped)");
-    Ok(())
-}
-
-/// Resolves at SIGINT or SIGTERM.
-async fn shutdown_signal() {
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        () = terminate => {}
-    }
-}
-
 fn report(
     scenario_path: &Path,
     frame_rate_hz: Option<f64>,
-    truth_path: &Path,
-    events_path: Option<&Path>,
+    recording: &Path,
     goal_m: f64,
     components: Vec<String>,
     out: &Path,
 ) -> anyhow::Result<()> {
     let scenario = load_scenario(scenario_path, frame_rate_hz)?;
-    let truth: Vec<TruthLine> = read_json_lines(truth_path)?;
-    let events: Vec<EventLine> = match events_path {
-        Some(path) if path.exists() => read_json_lines(path)?,
-        _ => Vec::new(),
-    };
-    let log = assemble(&scenario, goal_m, &truth, &events, components);
+    let run = read_run(recording)?;
+    if let Some(cut) = &run.cut_short {
+        eprintln!(
+            "sf-sim report: {} ends early ({cut}); reporting the {} frames before that",
+            recording.display(),
+            run.truth.len()
+        );
+    }
+    let log = assemble(&scenario, goal_m, &run.truth, &run.events, components);
     let report = write_outputs(out, &log)?;
     println!("{}", report.summary());
     Ok(())
@@ -553,9 +446,11 @@ pub struct SimRunArgs {
     /// Endpoint to listen on (repeatable).
     #[arg(short = 'l', long = "listen")]
     listen: Vec<String>,
-    /// Where to write the truth of every frame (JSON lines).
+    /// Where to record the run (MCAP, `perception-server record`'s format):
+    /// the truth of every frame, and the robot's estimates and statuses as
+    /// they arrive; `sf-sim report` reads it.
     #[arg(long)]
-    truth: PathBuf,
+    record: PathBuf,
     /// Each frame waits for the previous frame's estimate (at most this
     /// many seconds of wall time) on a virtual clock that stands still
     /// while it waits, instead of running on the wall clock.
@@ -699,6 +594,11 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     let session = sf_shared::session::open(&cfg.zenoh)
         .await
         .context("opening the zenoh session")?;
+    let recorder = RunRecorder::create(&args.record, &cfg.robot_id)
+        .with_context(|| format!("creating the recording {}", args.record.display()))?;
+    for key in [keys.target(), keys.status()] {
+        record_key(&session, &key, recorder.clone()).await?;
+    }
     if lock_step_timeout.is_some() {
         // A frame nobody subscribes to is not sent (the streamer skips it),
         // and in lock-step it would cost a timeout: start once the server's
@@ -759,8 +659,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
     let source = SimStereoSource::new(Arc::clone(&world), Box::new(sim.handle().clone()), pacing)
         .with_extra_pause(Duration::from_millis(args.extra_pause_ms))
         .with_virtual_latency(latency)
-        .with_truth_file(&args.truth)
-        .with_context(|| format!("creating {}", args.truth.display()))?;
+        .with_recorder(recorder.clone());
     let truth_log = source.truth_log();
     let source: Box<dyn StereoSource> = Box::new(source);
     let noise_task = args.serial_noise.map(|noise| {
@@ -807,7 +706,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         })
     };
     eprintln!(
-        "sf-sim run: {} on a simulated Pioneer ({}), {:.0} s at {} Hz, {}; truth in {}",
+        "sf-sim run: {} on a simulated Pioneer ({}), {:.0} s at {} Hz, {}; recording {}",
         world.scenario().name,
         sim.slave_path().display(),
         run_s,
@@ -820,7 +719,7 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         } else {
             "real time".to_string()
         },
-        args.truth.display()
+        args.record.display()
     );
     // Lock-step: the agent stops after the source's last frame; the timer
     // is a backstop for stalls. Real time: the scenario's length and a bit.
@@ -866,7 +765,34 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         summary.controller.estimates_rejected,
     );
     drop(sim);
+    recorder
+        .finish()
+        .with_context(|| format!("finishing the recording {}", args.record.display()))?;
     Ok(())
+}
+
+/// Records every sample on `key` in `recorder`, stamped with its arrival,
+/// for as long as the session lives.
+async fn record_key(
+    session: &zenoh::Session,
+    key: &str,
+    recorder: RunRecorder,
+) -> anyhow::Result<()> {
+    session
+        .declare_subscriber(key.to_string())
+        .callback(move |sample| {
+            let encoding = sample.encoding().to_string();
+            let payload = sample.payload().to_bytes();
+            recorder.sample(
+                sample.key_expr().as_str(),
+                &encoding,
+                &payload,
+                unix_time_ns(),
+            );
+        })
+        .background()
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
 }
 
 /// Keeps `measured` at the server's newest per-pair time

@@ -28,20 +28,20 @@
 //! the frame period) is skipped, as a busy server skips to the newest
 //! frame.
 //!
-//! Every rendered frame's truth goes to a [`TruthLog`], keyed by its
-//! capture time (what the server echoes in `TargetEstimate::capture_ns`),
-//! for the run report.
+//! Every rendered frame's truth goes to the run's recording
+//! ([`RunRecorder`], streamed to its file), keyed by its capture time (what
+//! the server echoes in `TargetEstimate::capture_ns`), for the run report;
+//! the [`TruthLog`] keeps only what the run itself asks of it, in bounded
+//! memory.
 
-use std::fs::File;
-use std::io::{BufWriter, Write as _};
-use std::path::Path;
+use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use sf_shared::unix_time_ns;
 
 use super::geometry::RobotPose;
-use super::truth::{FrameRecord, PersonFrame, TruthLine};
+use super::truth::{FrameRecord, PersonFrame, RunRecorder, TruthLine};
 use super::world::World;
 use robot_agent::capture::{CaptureError, CapturedPair, StereoSource};
 use sf_sim_pioneer::{SimClock, SimHandle};
@@ -250,32 +250,45 @@ pub enum Pacing {
     LockStep(LockStepGate),
 }
 
-/// The truth of every rendered frame, shared with whoever writes the report.
+/// How many recent frames [`TruthLog::sequence_of`] remembers.
+const RECENT_FRAMES: usize = 256;
+
+/// What the run needs to know of the frames rendered so far, in bounded
+/// memory: their count, the newest one's scenario time, the sequence
+/// numbers of the last [`RECENT_FRAMES`] and the lock-step timeouts. The
+/// whole truth goes to the recording ([`RunRecorder`]), not here.
 #[derive(Debug, Clone, Default)]
 pub struct TruthLog {
-    records: Arc<Mutex<Vec<(u64, FrameRecord)>>>,
-    timeouts: Arc<Mutex<u64>>,
+    state: Arc<Mutex<LogState>>,
+}
+
+#[derive(Debug, Default)]
+struct LogState {
+    frames: usize,
+    latest_t_s: Option<f64>,
+    /// `(capture_ns, sequence)` of the newest frames, oldest first.
+    recent: VecDeque<(u64, u64)>,
+    timeouts: u64,
 }
 
 impl TruthLog {
-    fn push(&self, capture_ns: u64, record: FrameRecord) {
-        self.records
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push((capture_ns, record));
+    fn state(&self) -> std::sync::MutexGuard<'_, LogState> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// `(capture_ns, record)` of every frame so far, in order.
-    pub fn records(&self) -> Vec<(u64, FrameRecord)> {
-        self.records
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone()
+    fn push(&self, capture_ns: u64, record: &FrameRecord) {
+        let mut state = self.state();
+        state.frames += 1;
+        state.latest_t_s = Some(record.t_s);
+        if state.recent.len() == RECENT_FRAMES {
+            state.recent.pop_front();
+        }
+        state.recent.push_back((capture_ns, record.sequence));
     }
 
     /// How many frames were rendered so far.
     pub fn len(&self) -> usize {
-        self.records.lock().unwrap_or_else(|p| p.into_inner()).len()
+        self.state().frames
     }
 
     /// Whether no frame was rendered yet.
@@ -283,31 +296,25 @@ impl TruthLog {
         self.len() == 0
     }
 
-    /// Scenario time of the newest frame, seconds (without copying the
-    /// log, which grows by a record a frame over a long run).
+    /// Scenario time of the newest frame, seconds.
     pub fn latest_t_s(&self) -> Option<f64> {
-        self.records
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .last()
-            .map(|(_, r)| r.t_s)
+        self.state().latest_t_s
     }
 
-    /// The frame captured at `capture_ns`, if it was rendered here.
+    /// The frame captured at `capture_ns`, if it is one of the last
+    /// [`RECENT_FRAMES`] rendered here.
     pub fn sequence_of(&self, capture_ns: u64) -> Option<u64> {
-        // Asked about recent frames: search from the newest.
-        self.records
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
+        self.state()
+            .recent
             .iter()
             .rev()
             .find(|(ns, _)| *ns == capture_ns)
-            .map(|(_, r)| r.sequence)
+            .map(|(_, sequence)| *sequence)
     }
 
     /// Lock-step waits that ran into the timeout.
     pub fn lockstep_timeouts(&self) -> u64 {
-        *self.timeouts.lock().unwrap_or_else(|p| p.into_inner())
+        self.state().timeouts
     }
 }
 
@@ -320,7 +327,7 @@ pub struct SimStereoSource {
     next_frame: u64,
     start: Option<Instant>,
     last_capture_ns: Option<u64>,
-    truth_file: Option<BufWriter<File>>,
+    recorder: Option<RunRecorder>,
     /// Lock-step on a clock: virtual time of frame 0, and the stamp of the
     /// frame about to be rendered.
     virtual_origin: Option<Duration>,
@@ -354,7 +361,7 @@ impl SimStereoSource {
             next_frame: 0,
             start: None,
             last_capture_ns: None,
-            truth_file: None,
+            recorder: None,
             virtual_origin: None,
             virtual_capture_ns: None,
             virtual_capture_elapsed: None,
@@ -379,11 +386,11 @@ impl SimStereoSource {
         self
     }
 
-    /// Also appends every frame's truth to `path` as JSON lines
-    /// ([`TruthLine`]), flushed per frame so a killed run keeps its truth.
-    pub fn with_truth_file(mut self, path: &Path) -> std::io::Result<Self> {
-        self.truth_file = Some(BufWriter::new(File::create(path)?));
-        Ok(self)
+    /// Also records every frame's truth ([`TruthLine`]) in the run's
+    /// recording.
+    pub fn with_recorder(mut self, recorder: RunRecorder) -> Self {
+        self.recorder = Some(recorder);
+        self
     }
 
     /// The truth log this source fills.
@@ -414,11 +421,7 @@ impl SimStereoSource {
                 if let Some(previous) = self.last_capture_ns {
                     if !gate.wait_for(previous) {
                         answered = false;
-                        *self
-                            .truth
-                            .timeouts
-                            .lock()
-                            .unwrap_or_else(|p| p.into_inner()) += 1;
+                        self.truth.state().timeouts += 1;
                     }
                 }
                 let mut frame = self.next_frame;
@@ -477,24 +480,16 @@ impl StereoSource for SimStereoSource {
         let skew_ns = (self.world.scenario().camera.right_skew_s * 1e9) as i64;
         let right_capture_ns = left_capture_ns.saturating_add_signed(skew_ns);
         let record = frame_record(&self.world, frame, t_s, robot, &pair.truth);
-        if let Some(file) = &mut self.truth_file {
+        self.truth.push(left_capture_ns, &record);
+        if let Some(recorder) = &self.recorder {
             let line = TruthLine {
                 capture_ns: left_capture_ns,
                 wall_ns: Some(wall_ns),
                 virtual_latency_ms: virtual_latency.map(|d| d.as_secs_f64() * 1e3),
-                frame: record.clone(),
+                frame: record,
             };
-            let written = serde_json::to_string(&line)
-                .map_err(std::io::Error::other)
-                .and_then(|text| writeln!(file, "{text}"))
-                .and_then(|()| file.flush());
-            if let Err(err) = written {
-                // The run goes on; only its report will lack frames.
-                tracing::warn!("cannot write the truth log: {err}");
-                self.truth_file = None;
-            }
+            recorder.truth(&line, wall_ns);
         }
-        self.truth.push(left_capture_ns, record);
         self.next_frame = frame + 1;
         self.last_capture_ns = Some(left_capture_ns);
         // The frame goes out only after its latency has passed in virtual time.

@@ -3,14 +3,13 @@
 //! identification, fusion, tracking) and the real agent loop (`sf-sim
 //! run`: simulated Pioneer on a pty behind the real ARCOS driver,
 //! simulated cameras from its true pose) over zenoh on loopback, recorded by
-//! `sf-sim record`, scored by the report; the nodes' telemetry is
+//! the run itself (`--record`, MCAP), scored by the report; the nodes' telemetry is
 //! watched over zenoh too.
 //!
 //! Lock-step runs (the default here) run on the simulation's virtual clock:
 //! every frame waits for its estimate and the robot, the controller and the
 //! people wait with it, so the report does not depend on the CPU's speed
 //! (docs/simulation.md). Skips loudly without the model or the binaries.
-
 #![allow(clippy::disallowed_methods, reason = "test code measures wall time")]
 #![allow(dead_code)] // each test file uses part of it
 
@@ -23,7 +22,7 @@ use std::time::{Duration, Instant};
 use e2e_tests::{workspace_binary, workspace_root};
 use sf_shared::config::ZenohSettings;
 use sf_shared::wire::{self, Telemetry};
-use sf_sim::report::build::{assemble, read_json_lines, EventLine, TruthLine};
+use sf_sim::report::build::{assemble, read_run, EventLine, RunRecording};
 use sf_sim::report::Report;
 use sf_sim::scene::Scenario;
 
@@ -36,8 +35,11 @@ pub const LOCK_STEP_RATE_HZ: f64 = 5.0;
 /// How many times faster than the wall virtual time runs between frames in
 /// the lock-step runs (`sf-sim run --time-scale`): the whole closed loop
 /// (simulated Pioneer, driver, agent tick, cameras, people) runs on that
-/// clock, so the run is the same; only the wall time between frames shrinks.
-pub const LOCK_STEP_TIME_SCALE: f64 = 4.0;
+/// clock. 1 until a scaled run is shown to match a wall-paced one on a quiet
+/// machine (a late wake-up costs N times as much virtual time; the one
+/// comparison so far ran at load 10-25 and did not match:
+/// docs/simulation.md); `SF_TIME_SCALE=4` runs the faster variant.
+pub const LOCK_STEP_TIME_SCALE: f64 = 1.0;
 
 /// Wall seconds a lock-step frame may wait for its estimate.
 pub const LOCK_STEP_TIMEOUT_S: f64 = 10.0;
@@ -327,7 +329,6 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
     std::fs::write(dir.join("agent.toml"), agent_toml).expect("agent.toml");
 
     let server_ep = format!("tcp/127.0.0.1:{}", free_port());
-    let recorder_ep = format!("tcp/127.0.0.1:{}", free_port());
     let telemetry_ep = format!("tcp/127.0.0.1:{}", free_port());
     let start_server = |log: &str| {
         Process(
@@ -343,23 +344,6 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
         )
     };
     let mut server_process = start_server("server");
-    let mut recorder = Process(
-        Command::new(&sim)
-            .args(["record", "--robot", robot, "--connect", &server_ep])
-            .args(["--listen", &recorder_ep, "--out"])
-            .arg(dir.join("events.jsonl"))
-            .stderr(log_file(&dir, "record.log"))
-            .spawn()
-            .expect("sf-sim record"),
-    );
-    let started = Instant::now();
-    while started.elapsed() < Duration::from_secs(20) {
-        let log = std::fs::read_to_string(dir.join("record.log")).unwrap_or_default();
-        if log.contains("subscribed") {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
     let telemetry = TelemetryWatch::start(robot, &telemetry_ep, &server_ep);
 
     let mut command = Command::new(&sim);
@@ -368,9 +352,9 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
         .arg(&scenario_path)
         .args(["--robot-id", robot, "--config"])
         .arg(dir.join("agent.toml"))
-        .args(["--connect", &server_ep, "--connect", &recorder_ep])
-        .args(["--connect", &telemetry_ep, "--follow", "--truth"])
-        .arg(dir.join("truth.jsonl"));
+        .args(["--connect", &server_ep])
+        .args(["--connect", &telemetry_ep, "--follow", "--record"])
+        .arg(dir.join("run.mcap"));
     if options.lock_step {
         command
             .arg("--lock-step")
@@ -419,13 +403,10 @@ pub fn follow_run(name: &str, options: &RunOptions) -> Option<Run> {
     // Let the last telemetry period go out before the server stops.
     std::thread::sleep(Duration::from_millis(1500));
     let counters = telemetry.finish();
-    interrupt(&mut recorder);
     interrupt(&mut server_process);
 
-    let truth: Vec<TruthLine> =
-        read_json_lines(&dir.join("truth.jsonl")).unwrap_or_else(|err| panic!("{err}"));
-    let events: Vec<EventLine> =
-        read_json_lines(&dir.join("events.jsonl")).unwrap_or_else(|err| panic!("{err}"));
+    let RunRecording { truth, events, .. } =
+        read_run(&dir.join("run.mcap")).unwrap_or_else(|err| panic!("{err}"));
     let log = assemble(&scenario, 2.0, &truth, &events, vec!["e2e".into()]);
     let report = Report::from_log(&log);
     let agent_log = std::fs::read_to_string(dir.join("agent.log")).unwrap_or_default();

@@ -177,7 +177,10 @@ pub fn out_of_view(frames: &[(f64, bool)]) -> OutOfView {
             back_in_view: false,
         });
     }
-    let total_s = spans.iter().map(OutOfViewSpan::length_s).fold(0.0, |a, b| a + b);
+    let total_s = spans
+        .iter()
+        .map(OutOfViewSpan::length_s)
+        .fold(0.0, |a, b| a + b);
     let longest_s = spans
         .iter()
         .map(OutOfViewSpan::length_s)

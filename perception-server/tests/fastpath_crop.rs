@@ -13,16 +13,18 @@ use perception_server::fastpath::{
 };
 use perception_server::fusion::composite::Placement;
 use perception_server::fusion::{fuse_pair, FusionConfig, View};
-use perception_server::ident::IdentConfig;
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
 use perception_server::pose::{Keypoint, Person};
 use perception_server::server::pipeline::{PairPass, PairStrategy};
-use perception_server::server::{Perception, RobotState};
+use perception_server::server::RobotState;
 use perception_server::track::TrackConfig;
 use sf_shared::geometry::PinholeRig;
-use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages, TrackState};
+use sf_shared::wire::TrackState;
 
-use common_scene::{crops, decode_pair, expected_column_px, person_near, render_jpeg, scene};
+use common_scene::{
+    crops, decode_pair, default_perception, expected_column_px, pair_frame, person_near,
+    render_jpeg, scene,
+};
 
 const FULL_INPUT: (u32, u32) = (432, 368);
 
@@ -213,42 +215,13 @@ fn tracking_crops_follow_a_walking_target_with_full_frame_looks_between() {
     let scene = scene();
     let rig = scene.rig;
     let (target, _) = crops();
-    let mut perception = Perception::new(
-        PosePipeline::new(&PoseConfig::default()).expect("pose"),
-        rig,
-        None,
-        FusionConfig::default(),
-        IdentConfig::default(),
-    )
-    .with_crops(
+    let mut perception = default_perception(rig).with_crops(
         CropDetector::new(&PoseConfig::default(), FastPathConfig::default()).expect("crops"),
         PairStrategy::default(),
     );
     let mut robot = RobotState::new("r1", None, &TrackConfig::default());
-    let frame_ns = 100_000_000_u64; // 10 Hz
     let at = |i: u64| Placement::at_bearing(&rig, 2.0 + 0.06 * i as f64, 0.03);
-    let frame = |i: u64| {
-        let (left_jpeg, right_jpeg) = render_jpeg(&scene, &[(&target, at(i))]);
-        let capture_ns = 1_700_000_000_000_000_000 + i * frame_ns;
-        StereoFrame {
-            robot_id: "r1".into(),
-            run_id: 1,
-            sequence: i,
-            left_capture_ns: capture_ns,
-            right_capture_ns: capture_ns,
-            camera: CameraSettings {
-                width_px: 640,
-                height_px: 480,
-                frame_rate_hz: 10.0,
-                jpeg_quality: 90,
-                exposure: None,
-            },
-            images: StereoImages::Pair {
-                left_jpeg,
-                right_jpeg,
-            },
-        }
-    };
+    let frame = |i: u64| pair_frame(i, render_jpeg(&scene, &[(&target, at(i))]), 0);
     perception
         .process(&mut robot, &frame(0), Instant::now())
         .expect("frame 0");

@@ -13,40 +13,14 @@ mod common_scene;
 use std::time::Instant;
 
 use perception_server::fusion::composite::{encode_jpeg, Placement};
-use perception_server::fusion::FusionConfig;
-use perception_server::ident::IdentConfig;
-use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
-use perception_server::server::{Perception, RobotState};
+use perception_server::server::RobotState;
 use perception_server::track::TrackConfig;
-use sf_shared::wire::{CameraSettings, RangeMethod, StereoFrame, StereoImages, TrackState};
+use sf_shared::wire::{RangeMethod, TrackState};
 
-use common_scene::{crops, render_jpeg, scene};
+use common_scene::{crops, default_perception, pair_frame, render_jpeg, scene, FRAME_NS};
 
-const FRAME_NS: u64 = 100_000_000; // 10 Hz
 const SKEW_NS: u64 = 40_000_000;
 const SPEED_M_PER_S: f64 = 1.0;
-
-fn frame(sequence: u64, jpegs: (Vec<u8>, Vec<u8>), skew_ns: u64) -> StereoFrame {
-    let left_capture_ns = 1_700_000_000_000_000_000 + sequence * FRAME_NS;
-    StereoFrame {
-        robot_id: "r1".into(),
-        run_id: 1,
-        sequence,
-        left_capture_ns,
-        right_capture_ns: left_capture_ns + skew_ns,
-        camera: CameraSettings {
-            width_px: 640,
-            height_px: 480,
-            frame_rate_hz: 10.0,
-            jpeg_quality: 90,
-            exposure: None,
-        },
-        images: StereoImages::Pair {
-            left_jpeg: jpegs.0,
-            right_jpeg: jpegs.1,
-        },
-    }
-}
 
 #[test]
 fn a_known_skew_is_corrected_for_a_walking_target() {
@@ -56,17 +30,11 @@ fn a_known_skew_is_corrected_for_a_walking_target() {
     let scene = scene();
     let rig = scene.rig;
     let (target, _) = crops();
-    let mut perception = Perception::new(
-        PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
-        rig,
-        None,
-        FusionConfig::default(),
-        IdentConfig::default(),
-    );
+    let mut perception = default_perception(rig);
     let start = Placement::at_bearing(&rig, 3.0, 0.12);
     // Template from a still frame.
     let mut told = RobotState::new("r1", None, &TrackConfig::default());
-    let still = frame(0, render_jpeg(&scene, &[(&target, start)]), 0);
+    let still = pair_frame(0, render_jpeg(&scene, &[(&target, start)]), 0);
     perception
         .process(&mut told, &still, Instant::now())
         .expect("frame 0");
@@ -101,7 +69,7 @@ fn a_known_skew_is_corrected_for_a_walking_target() {
             let estimate = perception
                 .process(
                     state,
-                    &frame(sequence, jpegs.clone(), skew_ns),
+                    &pair_frame(sequence, jpegs.clone(), skew_ns),
                     Instant::now(),
                 )
                 .unwrap_or_else(|e| panic!("frame {sequence}: {e}"));

@@ -14,39 +14,13 @@ use std::time::Instant;
 
 use perception_server::fastpath::{CropDetector, FastPathConfig};
 use perception_server::fusion::composite::Placement;
-use perception_server::fusion::FusionConfig;
-use perception_server::ident::IdentConfig;
-use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
+use perception_server::pose::pipeline::PoseConfig;
 use perception_server::server::pipeline::PairStrategy;
-use perception_server::server::{Perception, RobotState};
+use perception_server::server::RobotState;
 use perception_server::track::TrackConfig;
-use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages, TrackState};
+use sf_shared::wire::TrackState;
 
-use common_scene::{crops, render_jpeg, scene};
-
-const FRAME_NS: u64 = 100_000_000; // 10 Hz
-
-fn frame(sequence: u64, jpegs: (Vec<u8>, Vec<u8>)) -> StereoFrame {
-    let left_capture_ns = 1_700_000_000_000_000_000 + sequence * FRAME_NS;
-    StereoFrame {
-        robot_id: "r1".into(),
-        run_id: 1,
-        sequence,
-        left_capture_ns,
-        right_capture_ns: left_capture_ns + 5_000_000,
-        camera: CameraSettings {
-            width_px: 640,
-            height_px: 480,
-            frame_rate_hz: 10.0,
-            jpeg_quality: 90,
-            exposure: None,
-        },
-        images: StereoImages::Pair {
-            left_jpeg: jpegs.0,
-            right_jpeg: jpegs.1,
-        },
-    }
-}
+use common_scene::{crops, default_perception, pair_frame, render_jpeg, scene};
 
 #[test]
 fn a_look_alike_crossing_in_front_is_coasted_through_and_the_track_returns_to_the_target() {
@@ -74,13 +48,7 @@ fn crossing(with_crops: bool) -> Option<RobotState> {
     let scene = scene();
     let rig = scene.rig;
     let (target, _) = crops();
-    let mut perception = Perception::new(
-        PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
-        rig,
-        None,
-        FusionConfig::default(),
-        IdentConfig::default(),
-    );
+    let mut perception = default_perception(rig);
     if with_crops {
         let crops = CropDetector::new(&PoseConfig::default(), FastPathConfig::default())
             .expect("crop sessions");
@@ -89,7 +57,7 @@ fn crossing(with_crops: bool) -> Option<RobotState> {
     let target_at = Placement::at_bearing(&rig, 3.0, 0.04);
 
     // Enrol from the first frame, with the target alone in view.
-    let first = frame(0, render_jpeg(&scene, &[(&target, target_at)]));
+    let first = pair_frame(0, render_jpeg(&scene, &[(&target, target_at)]), 5_000_000);
     let estimate = perception
         .process(&mut robot, &first, Instant::now())
         .expect("frame 0");
@@ -114,7 +82,11 @@ fn crossing(with_crops: bool) -> Option<RobotState> {
             render_jpeg(&scene, &[(&target, target_at)])
         };
         let estimate = perception
-            .process(&mut robot, &frame(sequence, jpegs), Instant::now())
+            .process(
+                &mut robot,
+                &pair_frame(sequence, jpegs, 5_000_000),
+                Instant::now(),
+            )
             .unwrap_or_else(|e| panic!("frame {sequence}: {e}"));
         println!(
             "frame {sequence:2} crossing={crossing:5} {:?} range {:.3} m bearing {:+.2} deg ambiguous={} method {:?}",

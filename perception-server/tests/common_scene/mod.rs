@@ -103,3 +103,50 @@ pub fn person_near(people: &[Person], column_px: f64, min_keypoints: usize) -> O
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(p, _)| p)
 }
+
+/// The frame period of the walking sequences, ns (10 Hz).
+pub const FRAME_NS: u64 = 100_000_000;
+
+/// Frame `sequence` of a 10 Hz run of robot `r1` with `jpegs` as its pair,
+/// the right view taken `skew_ns` after the left.
+pub fn pair_frame(
+    sequence: u64,
+    jpegs: (Vec<u8>, Vec<u8>),
+    skew_ns: u64,
+) -> sf_shared::wire::StereoFrame {
+    use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages};
+    let left_capture_ns = 1_700_000_000_000_000_000 + sequence * FRAME_NS;
+    StereoFrame {
+        robot_id: "r1".into(),
+        run_id: 1,
+        sequence,
+        left_capture_ns,
+        right_capture_ns: left_capture_ns + skew_ns,
+        camera: CameraSettings {
+            width_px: 640,
+            height_px: 480,
+            frame_rate_hz: 10.0,
+            jpeg_quality: 90,
+            exposure: None,
+        },
+        images: StereoImages::Pair {
+            left_jpeg: jpegs.0,
+            right_jpeg: jpegs.1,
+        },
+    }
+}
+
+/// The server's per-pair path on `rig` with the default pose, fusion and
+/// identification settings (full frames; add crops with `with_crops`).
+pub fn default_perception(
+    rig: PinholeRig,
+) -> perception_server::server::Perception<perception_server::server::OnnxPose> {
+    use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
+    perception_server::server::Perception::new(
+        PosePipeline::new(&PoseConfig::default()).expect("pose pipeline"),
+        rig,
+        None,
+        perception_server::fusion::FusionConfig::default(),
+        perception_server::ident::IdentConfig::default(),
+    )
+}

@@ -331,25 +331,25 @@ pub struct SimSnapshot {
     pub last_stop_at: Option<Duration>,
 }
 
-/// The seeded random stream of fault injection and odometry noise.
+/// A small deterministic PRNG (xorshift64*) for fault injection.
 #[derive(Debug, Clone)]
-struct Rng(rand_chacha::ChaCha8Rng);
+struct Rng(u64);
 
 impl Rng {
-    fn seeded(seed: u64) -> Self {
-        Self(rand::SeedableRng::seed_from_u64(seed))
-    }
     fn next_u64(&mut self) -> u64 {
-        rand::RngCore::next_u64(&mut self.0)
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
     }
     fn chance(&mut self, p: f64) -> bool {
-        p > 0.0 && self.uniform() <= p
+        p > 0.0 && (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64 <= p
     }
     fn nonzero_mask(&mut self) -> u8 {
-        rand::Rng::gen_range(&mut self.0, 1..=255)
+        (self.next_u64() % 255) as u8 + 1
     }
     fn uniform(&mut self) -> f64 {
-        rand::Rng::gen(&mut self.0)
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
     /// Roughly standard normal (sum of 12 uniforms).
     fn gaussian(&mut self) -> f64 {
@@ -410,8 +410,8 @@ impl SimRobot {
     pub fn new(cfg: SimConfig) -> Self {
         let conv = ConvFactors::for_subclass(&cfg.identity.subclass)
             .unwrap_or_else(|| ConvFactors::with_dist(1.0));
-        let rng = Rng::seeded(cfg.seed);
-        let mut odom_rng = Rng::seeded(cfg.odometry.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let rng = Rng(cfg.seed | 1);
+        let mut odom_rng = Rng(cfg.odometry.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
         let drift_sign = if odom_rng.next_u64() & 1 == 0 {
             1.0
         } else {

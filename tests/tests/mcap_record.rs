@@ -21,7 +21,7 @@ use std::process::{ChildStderr, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use base64::Engine as _;
-use e2e_tests::{real_image, workspace_binary, KillOnDrop};
+use e2e_tests::{real_image, tap_samples, workspace_binary, KillOnDrop};
 use prost_reflect::{DescriptorPool, DynamicMessage, Value as PValue};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
@@ -29,8 +29,8 @@ use sf_shared::keys::RobotKeys;
 use sf_shared::people::{PeopleFrame, PersonView};
 use sf_shared::publish::{declare_alive, StreamPublisher};
 use sf_shared::wire::{
-    CameraSettings, ControllerState, Pose2D, RangeMethod, RobotStatus, StageTimings, StereoFrame,
-    StereoImages, TargetEstimate, Telemetry, TrackState, Twist2D,
+    CameraSettings, Pose2D, RangeMethod, RobotStatus, StageTimings, StereoFrame, StereoImages,
+    TargetEstimate, Telemetry, TrackState, Twist2D,
 };
 
 /// Starts `perception-server record` listening on `endpoint`, stopping
@@ -227,28 +227,17 @@ fn target(robot: &str, capture_ns: u64) -> TargetEstimate {
 
 fn status(robot: &str, stamp_ns: u64) -> RobotStatus {
     RobotStatus {
-        robot_id: robot.into(),
-        run_id: 1,
         stamp_ns,
         pose: Pose2D {
             x_m: 1.0,
             y_m: 0.5,
             theta_rad: 0.1,
         },
-        velocity: Twist2D::default(),
         commanded: Twist2D {
             linear_m_per_s: 0.3,
             angular_rad_per_s: 0.0,
         },
-        battery_v: 12.5,
-        stall_left: false,
-        stall_right: false,
-        bumpers: 0,
-        motors_enabled: true,
-        hardware_estop: false,
-        link_up: true,
-        controller: ControllerState::Following,
-        stop_reason: None,
+        ..tap_samples::status(robot)
     }
 }
 

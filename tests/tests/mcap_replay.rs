@@ -27,8 +27,8 @@ use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use e2e_tests::{
-    loopback_endpoint, server_binary, wait_for_tokens, workspace_binary, workspace_root,
-    KillOnDrop, ServerFixture, BACKGROUND,
+    loopback_endpoint, server_binary, tap_samples, wait_for_tokens, workspace_binary,
+    workspace_root, KillOnDrop, ServerFixture, BACKGROUND,
 };
 use opencv::prelude::*;
 use perception_server::fusion::composite::{
@@ -40,8 +40,7 @@ use sf_shared::geometry::PinholeRig;
 use sf_shared::keys::RobotKeys;
 use sf_shared::publish::StreamPublisher;
 use sf_shared::wire::{
-    self, CameraSettings, ControllerState, Pose2D, RobotStatus, StereoFrame, StereoImages,
-    TargetEstimate, Twist2D,
+    self, CameraSettings, RobotStatus, StereoFrame, StereoImages, TargetEstimate, Twist2D,
 };
 
 const ROBOT: &str = "r-mcap";
@@ -103,24 +102,12 @@ fn frame(jpegs: &(Vec<u8>, Vec<u8>), sequence: u64) -> StereoFrame {
 
 fn status(commanded_m_per_s: f64) -> RobotStatus {
     RobotStatus {
-        robot_id: ROBOT.into(),
-        run_id: 1,
         stamp_ns: sf_shared::unix_time_ns(),
-        pose: Pose2D::default(),
-        velocity: Twist2D::default(),
         commanded: Twist2D {
             linear_m_per_s: commanded_m_per_s,
             angular_rad_per_s: 0.0,
         },
-        battery_v: 12.5,
-        stall_left: false,
-        stall_right: false,
-        bumpers: 0,
-        motors_enabled: true,
-        hardware_estop: false,
-        link_up: true,
-        controller: ControllerState::Following,
-        stop_reason: None,
+        ..tap_samples::status(ROBOT)
     }
 }
 

@@ -17,6 +17,8 @@ use sf_shared::config::{
 };
 
 use super::appearance::{builtin_appearance, AppearanceSpec};
+/// Gain and gamma in force at one time: the compositor's own type.
+pub use sf_test_kit::render::Lighting;
 
 /// One simulated follow run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -192,24 +194,6 @@ pub struct LightingKey {
 
 fn one() -> f64 {
     1.0
-}
-
-/// Gain and gamma in force at one time.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Lighting {
-    /// Linear gain.
-    pub gain: f64,
-    /// Gamma exponent.
-    pub gamma: f64,
-}
-
-impl Default for Lighting {
-    fn default() -> Self {
-        Self {
-            gain: 1.0,
-            gamma: 1.0,
-        }
-    }
 }
 
 impl Scenario {

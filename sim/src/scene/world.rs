@@ -8,7 +8,7 @@ use sf_shared::geometry::PinholeRig;
 use sf_test_kit::appearance::{Appearance, AppearanceSpec, Facing, PeopleMode};
 use sf_test_kit::geometry::RobotPose;
 use sf_test_kit::render::{
-    composite_pair_skewed, Backdrop, Lighting, PersonTruth, PlacedPerson, RenderedPair, SceneView,
+    composite_pair_skewed, Backdrop, PersonTruth, PlacedPerson, RenderedPair, SceneView,
 };
 
 use super::scenario::{PersonRole, PersonSpec, Scenario};
@@ -195,13 +195,7 @@ impl World {
             camera_height_m: camera.height_m,
             backdrop: &self.backdrop,
             pose,
-            lighting: {
-                let light = self.scenario.lighting_at(t_s);
-                Lighting {
-                    gain: light.gain,
-                    gamma: light.gamma,
-                }
-            },
+            lighting: self.scenario.lighting_at(t_s),
             noise_sigma: camera.noise_sigma,
             noise_seed: self
                 .scenario

@@ -20,7 +20,7 @@ use serde_json::{json, Value};
 use sf_shared::geometry::PinholeRig;
 use sf_shared::people::PeopleFrame;
 use sf_shared::tap::JsonView;
-use sf_shared::wire::{Command, RobotStatus, StereoFrame, StereoImages, TargetEstimate, Telemetry};
+use sf_shared::wire::{Command, RobotStatus, StereoFrame, TargetEstimate, Telemetry};
 
 pub mod scene;
 
@@ -254,18 +254,11 @@ impl View {
         frame: &StereoFrame,
         now_ns: u64,
     ) -> Result<(), S::Error> {
-        let (left, right) = match &frame.images {
-            StereoImages::Pair {
-                left_jpeg,
-                right_jpeg,
-            } => (Some(left_jpeg), Some(right_jpeg)),
-            StereoImages::Left(jpeg) => (Some(jpeg), None),
-            StereoImages::Right(jpeg) => (None, Some(jpeg)),
-        };
+        let (left, right) = frame.images.views();
         if let Some(jpeg) = left {
             if self.image_due(0, now_ns) {
                 let image = scene::compressed_image(
-                    jpeg.clone(),
+                    jpeg.to_vec(),
                     frame.left_capture_ns,
                     scene::LEFT_CAMERA_FRAME,
                 );
@@ -275,7 +268,7 @@ impl View {
         if let Some(jpeg) = right {
             if self.image_due(1, now_ns) {
                 let image = scene::compressed_image(
-                    jpeg.clone(),
+                    jpeg.to_vec(),
                     frame.right_capture_ns,
                     scene::RIGHT_CAMERA_FRAME,
                 );
@@ -418,6 +411,7 @@ impl View {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sf_shared::wire::StereoImages;
     use std::collections::BTreeMap;
 
     /// Collects what the view writes.

@@ -8,7 +8,7 @@ use std::path::Path;
 use base64::Engine as _;
 use serde_json::{json, Value};
 use sf_foxglove_view::{Sink, View, ViewOptions};
-use sf_shared::wire::{AnyMessage, StereoFrame, StereoImages, TargetEstimate, BINCODE_MIME, MAGIC};
+use sf_shared::wire::{AnyMessage, StereoFrame, TargetEstimate, BINCODE_MIME, MAGIC};
 
 use crate::schema::{
     compressed_image_schema, is_mirror, message_schema_name, schema_from_view, stamp_of,
@@ -372,14 +372,7 @@ impl<W: Write + Seek> McapWriter<W> {
         frame: &StereoFrame,
         log_ns: u64,
     ) -> Result<(), RecordingError> {
-        let (left, right) = match &frame.images {
-            StereoImages::Pair {
-                left_jpeg,
-                right_jpeg,
-            } => (Some(left_jpeg), Some(right_jpeg)),
-            StereoImages::Left(jpeg) => (Some(jpeg), None),
-            StereoImages::Right(jpeg) => (None, Some(jpeg)),
-        };
+        let (left, right) = frame.images.views();
         if let Some(jpeg) = left {
             let topic = image_topic(key, true);
             self.write_jpeg(&topic, "left", jpeg, frame.left_capture_ns, log_ns)?;
@@ -570,7 +563,7 @@ impl<W: Write + Seek> McapWriter<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sf_shared::wire::{CameraSettings, StereoFrame};
+    use sf_shared::wire::{CameraSettings, StereoFrame, StereoImages};
     use std::io::Cursor;
 
     #[test]

@@ -12,7 +12,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
-use sf_shared::wire::{AnyMessage, StereoImages};
+use sf_shared::wire::AnyMessage;
 
 /// Arrivals older than this are forgotten when rates are computed.
 pub const RATE_WINDOW: Duration = Duration::from_secs(2);
@@ -137,14 +137,7 @@ fn round3(x: f64) -> f64 {
 fn message_json(message: &AnyMessage) -> Value {
     let mut view = sf_shared::tap::json_view(message);
     if let AnyMessage::StereoFrame(frame) = message {
-        let (left, right) = match &frame.images {
-            StereoImages::Pair {
-                left_jpeg,
-                right_jpeg,
-            } => (Some(left_jpeg), Some(right_jpeg)),
-            StereoImages::Left(jpeg) => (Some(jpeg), None),
-            StereoImages::Right(jpeg) => (None, Some(jpeg)),
-        };
+        let (left, right) = frame.images.views();
         view["left_jpeg_fnv1a"] = json!(left.map(|j| format!("{:016x}", sf_shared::fnv1a(j))));
         view["right_jpeg_fnv1a"] = json!(right.map(|j| format!("{:016x}", sf_shared::fnv1a(j))));
     }
@@ -154,6 +147,7 @@ fn message_json(message: &AnyMessage) -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sf_shared::wire::StereoImages;
 
     #[test]
     fn rates_need_two_arrivals_and_count_intervals() {

@@ -360,6 +360,19 @@ impl std::fmt::Debug for StereoImages {
 }
 
 impl StereoImages {
+    /// The left and the right JPEG, each `None` when this message does not
+    /// carry that view.
+    pub fn views(&self) -> (Option<&[u8]>, Option<&[u8]>) {
+        match self {
+            StereoImages::Pair {
+                left_jpeg,
+                right_jpeg,
+            } => (Some(left_jpeg), Some(right_jpeg)),
+            StereoImages::Left(jpeg) => (Some(jpeg), None),
+            StereoImages::Right(jpeg) => (None, Some(jpeg)),
+        }
+    }
+
     /// Total JPEG bytes carried.
     pub fn jpeg_bytes(&self) -> usize {
         match self {

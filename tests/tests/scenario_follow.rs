@@ -30,10 +30,17 @@ use scenario_util::{
 use sf_sim::report::build::{Event, RecordedStatus};
 use sf_sim::report::Report;
 
-/// How far two lock-step runs of one scenario may differ, metres. Measured
-/// spread: 2 mm (docs/simulation.md); the rest is margin for the remaining
-/// wall-clock jitter (control ticks, serial timing) on a loaded machine.
-const SAME_RUN_TOLERANCE_M: f64 = 0.05;
+/// How far the final and closest distances of two lock-step runs of one
+/// scenario may differ, metres: the controller's range dead band. The
+/// perception's time is paused out, but between frames the clock runs at
+/// wall pace, so thread wake-ups (control ticks, serial timing) still move
+/// the approach a little; a robot that comes to rest anywhere inside the
+/// dead band has done what it was told, so two runs agree only to its
+/// width. Measured: 3 mm quiet, 0.07 m in CI's loaded test stage
+/// (docs/simulation.md).
+fn same_run_tolerance_m() -> f64 {
+    robot_agent::control::FollowConfig::default().range_dead_band_m
+}
 
 /// Follow rmse bound while the target walks at 0.5 m/s, metres. The issue's
 /// goal is 0.25 m; at this test's 5 Hz with 150 ms of latency the robot
@@ -118,6 +125,19 @@ fn a_target_faster_than_the_robot_is_kept_and_caught_whatever_the_cpu_speed() {
     };
     let slow = slow.report;
     assert_eq!(slow.frames, normal.frames, "a frame was lost");
+    // The slower machine passes the same bounds, whatever the jitter.
+    assert_ends_behind_the_stopped_target("faster-than-robot-slow", &slow);
+    let slow_final_m = slow.final_distance_m.expect("frames");
+    assert!(
+        (slow_final_m - 2.0).abs() <= 0.15,
+        "slower machine: ends {slow_final_m:.2} m from the stopped target\n{}",
+        slow.summary()
+    );
+    assert!(
+        slow.detected_fraction >= 0.95 && slow.wrong_target_s == 0.0,
+        "slower machine: {}",
+        slow.summary()
+    );
     let pairs = [
         (
             "final distance",
@@ -152,7 +172,7 @@ fn a_target_faster_than_the_robot_is_kept_and_caught_whatever_the_cpu_speed() {
             (a - b).abs()
         );
         assert!(
-            (a - b).abs() <= SAME_RUN_TOLERANCE_M,
+            (a - b).abs() <= same_run_tolerance_m(),
             "{what}: {a:.3} m, but {b:.3} m on a slower machine"
         );
     }

@@ -3,9 +3,10 @@
 //! Everything the robot agent and the perception server must agree on lives
 //! here and nowhere else: the wire messages and their envelope ([`wire`]),
 //! the zenoh key space ([`keys`]), configuration loading ([`config`]) and the
-//! stereo rig geometry ([`geometry`]). The crate does no I/O of its own; the
-//! zenoh session helper ([`session`]) sits behind the `zenoh` feature so that
-//! pure-logic crates and tools can use the messages without a network stack.
+//! stereo rig geometry ([`geometry`]), planar poses and angle wrapping
+//! ([`se2`]). The crate does no I/O of its own; the zenoh session helper
+//! ([`session`]) sits behind the `zenoh` feature so that pure-logic crates
+//! and tools can use the messages without a network stack.
 #![deny(missing_docs)]
 
 pub mod assignment;
@@ -22,6 +23,7 @@ pub mod pairing;
 pub mod people;
 #[cfg(feature = "zenoh")]
 pub mod publish;
+pub mod se2;
 #[cfg(feature = "zenoh")]
 pub mod session;
 pub mod tap;

@@ -46,7 +46,7 @@ use sf_shared::wire::{
 
 use super::config::FollowConfig;
 use super::limits::slew;
-use super::odometry::{compose, inverse, transform_point, PoseHistory};
+use super::odometry::PoseHistory;
 use super::pid::Pid;
 use super::pursuit::{EstimateFlags, Pursuit, PursuitOutput, PursuitParams};
 use super::target_motion::MotionTuning;
@@ -488,7 +488,7 @@ impl FollowController {
             .flatten()
             .map(|then| {
                 let (x, y) = self.capture_point(e);
-                transform_point(&then, x, y)
+                then.transform_point(x, y)
             });
         let Some((x_m, y_m)) = position else {
             self.track = None;
@@ -564,7 +564,7 @@ impl FollowController {
             return;
         };
         let (x, y) = self.capture_point(e);
-        let (x_odom, y_odom) = transform_point(&then, x, y);
+        let (x_odom, y_odom) = then.transform_point(x, y);
         self.pursuit.on_fix(
             e.capture_ns,
             x_odom,
@@ -1050,7 +1050,7 @@ impl FollowController {
             return measured;
         };
         let now = self.extrapolate(latest_ns, latest_pose, now_ns);
-        let (mut x_odom, mut y_odom) = transform_point(&then, x_capture, y_capture);
+        let (mut x_odom, mut y_odom) = then.transform_point(x_capture, y_capture);
         let mut predicted = false;
         // With pursuit the motion filter's velocity (it sees a stop within a
         // fix or two), else the low-pass one.
@@ -1074,7 +1074,7 @@ impl FollowController {
                 predicted = true;
             }
         }
-        let (x, y) = transform_point(&inverse(&now), x_odom, y_odom);
+        let (x, y) = now.inverse_transform_point(x_odom, y_odom);
         TargetView {
             range_m: x.hypot(y),
             bearing_rad: y.atan2(x),
@@ -1093,14 +1093,11 @@ impl FollowController {
             return pose;
         }
         let half_turn = w * dt_s / 2.0;
-        compose(
-            &pose,
-            &Pose2D {
-                x_m: v * dt_s * half_turn.cos(),
-                y_m: v * dt_s * half_turn.sin(),
-                theta_rad: w * dt_s,
-            },
-        )
+        pose.compose(&Pose2D {
+            x_m: v * dt_s * half_turn.cos(),
+            y_m: v * dt_s * half_turn.sin(),
+            theta_rad: w * dt_s,
+        })
     }
 }
 

@@ -551,14 +551,11 @@ impl World {
             self.velocity.linear_m_per_s += a * (cmd.linear_m_per_s - self.velocity.linear_m_per_s);
             self.velocity.angular_rad_per_s +=
                 a * (cmd.angular_rad_per_s - self.velocity.angular_rad_per_s);
-            self.robot = compose(
-                &self.robot,
-                &Pose2D {
-                    x_m: self.velocity.linear_m_per_s * dt,
-                    y_m: 0.0,
-                    theta_rad: self.velocity.angular_rad_per_s * dt,
-                },
-            );
+            self.robot = self.robot.compose(&Pose2D {
+                x_m: self.velocity.linear_m_per_s * dt,
+                y_m: 0.0,
+                theta_rad: self.velocity.angular_rad_per_s * dt,
+            });
             let (px, py) = person(t_s);
             log.push((t_s, (px - self.robot.x_m).hypot(py - self.robot.y_m)));
         }

@@ -8,9 +8,9 @@
 //!
 //! Layers, each with its own unit tests:
 //! - [`pid`]: one PID loop with output limits and anti-windup;
-//! - [`odometry`]: 2-D rigid transforms and a short pose history, which is
-//!   what moves a target seen at capture time into the robot's frame now
-//!   (latency compensation);
+//! - [`odometry`]: a short pose history; with `sf_shared::se2`'s rigid
+//!   transforms it is what moves a target seen at capture time into the
+//!   robot's frame now (latency compensation);
 //! - [`limits`]: acceleration (slew) limiting;
 //! - [`controller`]: the state machine (idle, following, searching, safety
 //!   stop, e-stop) and the safety rules;

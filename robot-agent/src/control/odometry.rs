@@ -1,4 +1,4 @@
-//! 2-D rigid transforms and a short odometry history.
+//! A short odometry history (the rigid transforms are `sf_shared::se2`'s).
 //!
 //! A target estimate describes where the person was, relative to the robot,
 //! when its stereo pair was captured: a few hundred milliseconds ago once
@@ -11,73 +11,6 @@
 use std::collections::VecDeque;
 
 use sf_shared::wire::Pose2D;
-
-/// Wraps an angle into `(-pi, pi]`.
-pub fn wrap_angle_rad(angle_rad: f64) -> f64 {
-    let two_pi = std::f64::consts::TAU;
-    let mut a = angle_rad % two_pi;
-    if a <= -std::f64::consts::PI {
-        a += two_pi;
-    } else if a > std::f64::consts::PI {
-        a -= two_pi;
-    }
-    a
-}
-
-/// `a * b`: the pose `b` (given in frame `a`) expressed in `a`'s parent frame.
-pub fn compose(a: &Pose2D, b: &Pose2D) -> Pose2D {
-    let (s, c) = a.theta_rad.sin_cos();
-    Pose2D {
-        x_m: a.x_m + c * b.x_m - s * b.y_m,
-        y_m: a.y_m + s * b.x_m + c * b.y_m,
-        theta_rad: wrap_angle_rad(a.theta_rad + b.theta_rad),
-    }
-}
-
-/// The inverse transform: `inverse(a) * a` is the identity.
-pub fn inverse(a: &Pose2D) -> Pose2D {
-    let (s, c) = a.theta_rad.sin_cos();
-    Pose2D {
-        x_m: -(c * a.x_m + s * a.y_m),
-        y_m: -(-s * a.x_m + c * a.y_m),
-        theta_rad: wrap_angle_rad(-a.theta_rad),
-    }
-}
-
-/// Applies `frame` to a point given in that frame: the point in the parent.
-pub fn transform_point(frame: &Pose2D, x_m: f64, y_m: f64) -> (f64, f64) {
-    let p = compose(
-        frame,
-        &Pose2D {
-            x_m,
-            y_m,
-            theta_rad: 0.0,
-        },
-    );
-    (p.x_m, p.y_m)
-}
-
-/// Moves a point seen from the robot at pose `odom_from_then` into the
-/// robot's frame at pose `odom_from_now`.
-pub fn reexpress_point(
-    odom_from_then: &Pose2D,
-    odom_from_now: &Pose2D,
-    x_then_m: f64,
-    y_then_m: f64,
-) -> (f64, f64) {
-    let (x_odom, y_odom) = transform_point(odom_from_then, x_then_m, y_then_m);
-    transform_point(&inverse(odom_from_now), x_odom, y_odom)
-}
-
-/// Interpolates between two poses (`t` in 0..1), the heading the short way round.
-pub fn interpolate(a: &Pose2D, b: &Pose2D, t: f64) -> Pose2D {
-    let t = t.clamp(0.0, 1.0);
-    Pose2D {
-        x_m: a.x_m + (b.x_m - a.x_m) * t,
-        y_m: a.y_m + (b.y_m - a.y_m) * t,
-        theta_rad: wrap_angle_rad(a.theta_rad + wrap_angle_rad(b.theta_rad - a.theta_rad) * t),
-    }
-}
 
 /// The last few seconds of odometry, oldest first, stamped in ns.
 #[derive(Debug, Clone)]
@@ -157,7 +90,7 @@ impl PoseHistory {
         } else {
             0.0
         };
-        Some(interpolate(&p0, &p1, t))
+        Some(p0.interpolate(&p1, t))
     }
 }
 
@@ -179,42 +112,16 @@ mod tests {
     }
 
     #[test]
-    fn wrap_keeps_angles_in_range() {
-        assert!(close(wrap_angle_rad(3.0 * PI), PI));
-        assert!(close(wrap_angle_rad(-3.0 * PI), PI));
-        assert!(close(wrap_angle_rad(0.5), 0.5));
-        assert!(close(wrap_angle_rad(-0.5 - 2.0 * PI), -0.5));
-    }
-
-    #[test]
-    fn inverse_undoes_compose() {
-        let a = pose(1.0, -2.0, 0.7);
-        let id = compose(&inverse(&a), &a);
-        assert!(close(id.x_m, 0.0) && close(id.y_m, 0.0) && close(id.theta_rad, 0.0));
-    }
-
-    #[test]
     fn a_point_ahead_of_a_robot_that_drove_forward_is_closer() {
         // Target 2 m ahead at capture; the robot then drove 0.5 m forward.
-        let (x, y) = reexpress_point(&pose(0.0, 0.0, 0.0), &pose(0.5, 0.0, 0.0), 2.0, 0.0);
+        let (x, y) = pose(0.0, 0.0, 0.0).reexpress_point(&pose(0.5, 0.0, 0.0), 2.0, 0.0);
         assert!(close(x, 1.5) && close(y, 0.0));
     }
 
     #[test]
     fn a_point_ahead_of_a_robot_that_turned_left_is_to_the_right() {
-        let (x, y) = reexpress_point(&pose(0.0, 0.0, 0.0), &pose(0.0, 0.0, FRAC_PI_2), 2.0, 0.0);
+        let (x, y) = pose(0.0, 0.0, 0.0).reexpress_point(&pose(0.0, 0.0, FRAC_PI_2), 2.0, 0.0);
         assert!(close(x, 0.0) && close(y, -2.0), "{x} {y}");
-    }
-
-    #[test]
-    fn reexpressing_is_frame_independent() {
-        // The same relative motion from a rotated, shifted start gives the same answer.
-        let then = pose(3.0, 4.0, 1.0);
-        let motion = pose(0.4, 0.1, 0.2);
-        let now = compose(&then, &motion);
-        let (x, y) = reexpress_point(&then, &now, 2.0, 0.5);
-        let (x0, y0) = reexpress_point(&pose(0.0, 0.0, 0.0), &motion, 2.0, 0.5);
-        assert!(close(x, x0) && close(y, y0));
     }
 
     #[test]

@@ -9,7 +9,6 @@ use sf_shared::wire::{
 };
 
 use crate::control::controller::{BaseFeedback, FollowController};
-use crate::control::odometry::compose;
 use crate::control::FollowConfig;
 
 const MS: u64 = 1_000_000;
@@ -127,14 +126,11 @@ fn run(cfg: FollowConfig, end_s: f64, person: impl Fn(f64) -> ((f64, f64), bool)
         velocity.linear_m_per_s += dv.clamp(-limit, limit);
         let dw = target.angular_rad_per_s - velocity.angular_rad_per_s;
         velocity.angular_rad_per_s += dw.clamp(-2.0 * dt, 2.0 * dt);
-        robot = compose(
-            &robot,
-            &Pose2D {
-                x_m: velocity.linear_m_per_s * dt,
-                y_m: 0.0,
-                theta_rad: velocity.angular_rad_per_s * dt,
-            },
-        );
+        robot = robot.compose(&Pose2D {
+            x_m: velocity.linear_m_per_s * dt,
+            y_m: 0.0,
+            theta_rad: velocity.angular_rad_per_s * dt,
+        });
         trace.push((t_s, (px - robot.x_m).hypot(py - robot.y_m), walking));
     }
     Trace(trace)

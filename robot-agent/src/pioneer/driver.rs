@@ -29,7 +29,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use nalgebra::{Isometry2, Vector2};
 use sf_shared::config::{ConfigError, Validate};
+use sf_shared::se2::wrap_angle_rad;
 
 use super::config::PioneerConfig;
 use super::link::{LinkOpener, RobotLink};
@@ -267,13 +269,16 @@ fn handshake(
     })
 }
 
-/// Composes a session pose onto the pose where the previous session ended.
+/// Composes a session pose onto the pose where the previous session ended
+/// (millimetres, so nalgebra's isometry directly; the heading wrapped the
+/// one way, `sf_shared::se2`'s).
 fn compose(base: &OdomPose, local: &OdomPose) -> OdomPose {
-    let (s, c) = base.theta_rad.sin_cos();
+    let iso = |p: &OdomPose| Isometry2::new(Vector2::new(p.x_mm, p.y_mm), p.theta_rad);
+    let p = iso(base) * iso(local);
     OdomPose {
-        x_mm: base.x_mm + c * local.x_mm - s * local.y_mm,
-        y_mm: base.y_mm + s * local.x_mm + c * local.y_mm,
-        theta_rad: sf_arcos::sip::normalize_angle(base.theta_rad + local.theta_rad),
+        x_mm: p.translation.vector.x,
+        y_mm: p.translation.vector.y,
+        theta_rad: wrap_angle_rad(p.rotation.angle()),
         theta_unwrapped_rad: base.theta_unwrapped_rad + local.theta_unwrapped_rad,
     }
 }

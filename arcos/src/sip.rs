@@ -374,15 +374,6 @@ impl ConvFactors {
     }
 }
 
-/// Normalises an angle into (−π, π].
-pub fn normalize_angle(a: f64) -> f64 {
-    let mut r = a.rem_euclid(2.0 * PI);
-    if r > PI {
-        r -= 2.0 * PI;
-    }
-    r
-}
-
 /// Odometry pose unwrapped from SIP raw values.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct OdomPose {
@@ -412,6 +403,20 @@ fn delta15(cur: u16, prev: u16) -> i64 {
         d - (1 << 15)
     } else {
         d
+    }
+}
+
+/// A heading count wrapped into (−2048, 2048] THPOS units, the (−π, π] of
+/// the wrapped heading. The protocol's heading is an integer count, so it is
+/// wrapped in its own units, exactly, like [`delta_heading`]; angles in
+/// radians are wrapped by `sf_shared::se2`, which this crate does not
+/// depend on.
+fn wrap_heading_units(units: i64) -> i64 {
+    let r = units.rem_euclid(ANGLE_UNITS_PER_TURN);
+    if r > ANGLE_UNITS_PER_TURN / 2 {
+        r - ANGLE_UNITS_PER_TURN
+    } else {
+        r
     }
 }
 
@@ -466,12 +471,11 @@ impl OdometryTracker {
 
     /// The current pose.
     pub fn pose(&self, conv: &ConvFactors) -> OdomPose {
-        let th = self.th_units as f64 * conv.angle_rad_per_unit;
         OdomPose {
             x_mm: self.x_units as f64 * conv.dist_mm_per_unit,
             y_mm: self.y_units as f64 * conv.dist_mm_per_unit,
-            theta_rad: normalize_angle(th),
-            theta_unwrapped_rad: th,
+            theta_rad: wrap_heading_units(self.th_units) as f64 * conv.angle_rad_per_unit,
+            theta_unwrapped_rad: self.th_units as f64 * conv.angle_rad_per_unit,
         }
     }
 }
@@ -687,9 +691,20 @@ mod tests {
     }
 
     #[test]
-    fn normalize_angle_range() {
-        assert_eq!(normalize_angle(PI), PI);
-        assert!((normalize_angle(-PI) - PI).abs() < 1e-12);
-        assert!((normalize_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+    fn wrapped_heading_is_half_open_at_the_edges() {
+        assert_eq!(wrap_heading_units(2048), 2048);
+        assert_eq!(wrap_heading_units(-2048), 2048);
+        assert_eq!(wrap_heading_units(2049), -2047);
+        assert_eq!(wrap_heading_units(-2047), -2047);
+        assert_eq!(wrap_heading_units(3 * 4096 + 5), 5);
+        assert_eq!(wrap_heading_units(-3 * 4096 - 5), -5);
+        let conv = ConvFactors::with_dist(1.0);
+        let mut t = OdometryTracker::new();
+        let p = t.update(&sip_at(0, 0, 2048), &conv);
+        assert_eq!(p.theta_rad, PI);
+        let p = t.update(&sip_at(0, 0, -2048), &conv);
+        assert_eq!(p.theta_rad, PI);
+        let p = t.update(&sip_at(0, 0, -2047), &conv);
+        assert!(p.theta_rad > -PI && (p.theta_rad + PI - 2.0 * PI / 4096.0).abs() < 1e-12);
     }
 }

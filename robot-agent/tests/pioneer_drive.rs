@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use pioneer_util::*;
 use robot_agent::pioneer::{Pioneer, PioneerConfig};
 use sf_arcos::command::num;
-use sf_arcos::sip::normalize_angle;
+use sf_shared::se2::angle_between_rad;
 use sf_sim_pioneer::{PtySim, SimConfig};
 
 fn quick_accel(sim: &PtySim) -> PioneerConfig {
@@ -50,7 +50,7 @@ fn straight(driver: &mut Pioneer, side_mm: f64, heading_rad: f64) {
             break;
         }
         let v = (2.5 * remaining).clamp(40.0, 400.0);
-        let heading_err = normalize_angle(heading_rad - p.theta_rad).to_degrees();
+        let heading_err = angle_between_rad(p.theta_rad, heading_rad).to_degrees();
         driver.set_motion(v, (2.0 * heading_err).clamp(-20.0, 20.0));
         let _ = driver.service(Duration::from_millis(20));
     }
@@ -61,7 +61,7 @@ fn straight(driver: &mut Pioneer, side_mm: f64, heading_rad: f64) {
 fn turn_to(driver: &mut Pioneer, heading_rad: f64) {
     let end = Instant::now() + Duration::from_secs(20);
     while Instant::now() < end {
-        let err = normalize_angle(heading_rad - driver.status().pose.theta_rad).to_degrees();
+        let err = angle_between_rad(driver.status().pose.theta_rad, heading_rad).to_degrees();
         if err.abs() < 0.5 {
             break;
         }
@@ -92,7 +92,7 @@ fn drives_a_square_and_odometry_matches_the_robot_within_one_percent() {
         let mine = driver.status().pose;
         let truth = sim.handle().snapshot().true_pose;
         let pos_err = (mine.x_mm - truth.x_m * 1000.0).hypot(mine.y_mm - truth.y_m * 1000.0);
-        let th_err = normalize_angle(mine.theta_rad - truth.theta_rad).abs();
+        let th_err = angle_between_rad(truth.theta_rad, mine.theta_rad).abs();
         println!(
             "corner {corner}: odometry ({:.1}, {:.1}) mm {:.2} deg, truth ({:.1}, {:.1}) mm {:.2} deg, \
              error {pos_err:.2} mm {:.3} deg",

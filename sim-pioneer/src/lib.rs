@@ -19,6 +19,6 @@ pub mod runner;
 pub use clock::{PauseLedger, SimClock};
 pub use pty::{open_pty, PtyMaster};
 pub use robot::{
-    Faults, OdometryErrors, SimConfig, SimLinkState, SimPose, SimRobot, SimSnapshot, SonarScene,
+    Faults, OdometryErrors, SimConfig, SimLinkState, SimRobot, SimSnapshot, SonarScene,
 };
 pub use runner::{PtySim, SimHandle, SimRunner};

@@ -11,7 +11,9 @@ use std::time::Duration;
 use sf_arcos::command::{num, ClientCommand};
 use sf_arcos::info::{RobotConfigPacket, RobotIdentity};
 use sf_arcos::packet::Decoder;
-use sf_arcos::sip::{normalize_angle, ConvFactors, Sip, SipIo, SonarReading};
+use sf_arcos::sip::{ConvFactors, Sip, SipIo, SonarReading};
+use sf_shared::se2::wrap_angle_rad;
+use sf_shared::wire::Pose2D;
 
 /// FLASH-like settings of the simulated robot.
 #[derive(Debug, Clone, PartialEq)]
@@ -174,14 +176,9 @@ impl SonarScene {
     /// Range heard by disc `index` of a robot at `pose`, metres: the
     /// nearest echo inside the beam, `None` when nothing is within
     /// `max_m` (or the index is not a disc).
-    pub fn range_m(&self, pose: &SimPose, index: usize, max_m: f64) -> Option<f64> {
+    pub fn range_m(&self, pose: &Pose2D, index: usize, max_m: f64) -> Option<f64> {
         let (sx, sy, facing_deg) = *P3AT_SONAR.get(index)?;
-        let (sin, cos) = pose.theta_rad.sin_cos();
-        let (sx, sy) = (sx / 1000.0, sy / 1000.0);
-        let origin = (
-            pose.x_m + sx * cos - sy * sin,
-            pose.y_m + sx * sin + sy * cos,
-        );
+        let origin = pose.transform_point(sx / 1000.0, sy / 1000.0);
         let rays = 9;
         (0..rays)
             .filter_map(|i| {
@@ -260,24 +257,13 @@ pub enum SimLinkState {
     Open,
 }
 
-/// A pose, metres and radians.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct SimPose {
-    /// Metres.
-    pub x_m: f64,
-    /// Metres.
-    pub y_m: f64,
-    /// Radians, (−π, π].
-    pub theta_rad: f64,
-}
-
-impl SimPose {
-    fn advance(&mut self, v_m_per_s: f64, w_rad_per_s: f64, dt_s: f64) {
-        let mid = self.theta_rad + w_rad_per_s * dt_s / 2.0;
-        self.x_m += v_m_per_s * mid.cos() * dt_s;
-        self.y_m += v_m_per_s * mid.sin() * dt_s;
-        self.theta_rad = normalize_angle(self.theta_rad + w_rad_per_s * dt_s);
-    }
+/// Moves a pose (metres, radians, heading in (−π, π]) on by `dt_s` at
+/// forward speed `v` and turn rate `w`, along the chord at the mid heading.
+fn advance(pose: &mut Pose2D, v_m_per_s: f64, w_rad_per_s: f64, dt_s: f64) {
+    let mid = pose.theta_rad + w_rad_per_s * dt_s / 2.0;
+    pose.x_m += v_m_per_s * mid.cos() * dt_s;
+    pose.y_m += v_m_per_s * mid.sin() * dt_s;
+    pose.theta_rad = wrap_angle_rad(pose.theta_rad + w_rad_per_s * dt_s);
 }
 
 /// What tests and the closed-loop simulation can observe.
@@ -288,9 +274,9 @@ pub struct SimSnapshot {
     /// Connection state.
     pub state: SimLinkState,
     /// Where the robot really is.
-    pub true_pose: SimPose,
+    pub true_pose: Pose2D,
     /// The robot's own odometry, in its odometry frame.
-    pub odom_pose: SimPose,
+    pub odom_pose: Pose2D,
     /// Actual forward speed, mm/s.
     pub speed_mm_per_s: f64,
     /// Actual turn rate, deg/s.
@@ -374,8 +360,8 @@ pub struct SimRobot {
     motors: bool,
     sonar_on: bool,
     next_sonar: u8,
-    true_pose: SimPose,
-    odom: SimPose,
+    true_pose: Pose2D,
+    odom: Pose2D,
     /// Odometry heading drift, rad per metre, its sign from the seed.
     drift_rad_per_m: f64,
     /// The random walk's own stream (the fault stream stays as it was).
@@ -431,8 +417,8 @@ impl SimRobot {
             motors: false,
             sonar_on: true,
             next_sonar: 0,
-            true_pose: SimPose::default(),
-            odom: SimPose::default(),
+            true_pose: Pose2D::default(),
+            odom: Pose2D::default(),
             drift_rad_per_m,
             odom_rng,
             sonar_scene: None,
@@ -453,8 +439,8 @@ impl SimRobot {
             snap: SimSnapshot {
                 now: Duration::ZERO,
                 state: SimLinkState::Wait,
-                true_pose: SimPose::default(),
-                odom_pose: SimPose::default(),
+                true_pose: Pose2D::default(),
+                odom_pose: Pose2D::default(),
                 speed_mm_per_s: 0.0,
                 turn_deg_per_s: 0.0,
                 setpoint_mm_per_s: 0.0,
@@ -511,7 +497,7 @@ impl SimRobot {
     }
 
     /// Places the robot in the world (the odometry is not affected).
-    pub fn set_true_pose(&mut self, pose: SimPose) {
+    pub fn set_true_pose(&mut self, pose: Pose2D) {
         self.true_pose = pose;
         self.refresh_snapshot();
     }
@@ -597,7 +583,7 @@ impl SimRobot {
         self.set_w = 0.0;
         self.tripped = false;
         self.estopping = false;
-        self.odom = SimPose::default();
+        self.odom = Pose2D::default();
         self.revert_params();
         self.next_sip = self.now + self.cfg.sip_period;
         self.snap.sessions += 1;
@@ -615,7 +601,7 @@ impl SimRobot {
         self.v_mm_s = 0.0;
         self.w_deg_s = 0.0;
         self.tripped = false;
-        self.odom = SimPose::default();
+        self.odom = Pose2D::default();
         self.snap.closes += 1;
     }
 
@@ -703,7 +689,7 @@ impl SimRobot {
                         f64::from(v.unsigned_abs()).min(f64::from(self.cfg.rot_vel_top_deg_per_s));
                 }
             }
-            num::SETO => self.odom = SimPose::default(),
+            num::SETO => self.odom = Pose2D::default(),
             num::VEL if !motion_locked => {
                 if let Some(v) = arg {
                     self.set_v = f64::from(v).clamp(-self.max_v, self.max_v);
@@ -856,8 +842,12 @@ impl SimRobot {
         // The wheels run at v, w (the encoders count that); the body slips.
         let v = self.v_mm_s / 1000.0;
         let w = self.w_deg_s.to_radians();
-        self.true_pose
-            .advance(v, self.cfg.odometry.true_turn_rate(w), dt);
+        advance(
+            &mut self.true_pose,
+            v,
+            self.cfg.odometry.true_turn_rate(w),
+            dt,
+        );
         let driven_m = v.abs() * dt;
         let noise = self.cfg.odometry.heading_noise_deg_per_sqrt_m;
         let walk_rad = if noise > 0.0 && driven_m > 0.0 {
@@ -866,7 +856,7 @@ impl SimRobot {
             0.0
         };
         let odom_w = w + (self.drift_rad_per_m * driven_m + walk_rad) / dt;
-        self.odom.advance(v, odom_w, dt);
+        advance(&mut self.odom, v, odom_w, dt);
         self.snap.peak_speed_mm_per_s = self.snap.peak_speed_mm_per_s.max(self.v_mm_s.abs());
         self.snap.peak_turn_deg_per_s = self.snap.peak_turn_deg_per_s.max(self.w_deg_s.abs());
     }
@@ -1175,7 +1165,7 @@ mod tests {
         assert_eq!(robot.snapshot().setpoint_mm_per_s, 0.0);
         t += ms(100);
         robot.receive(t, &Command::SetO.to_frame());
-        assert_eq!(robot.snapshot().odom_pose, SimPose::default());
+        assert_eq!(robot.snapshot().odom_pose, Pose2D::default());
         assert!(robot.snapshot().true_pose.x_m > 0.2);
         robot.faults.stall = true;
         robot.faults.front_bumpers = 0b1;
@@ -1311,8 +1301,8 @@ mod tests {
         (robot, t)
     }
 
-    fn heading_change(from: SimPose, to: SimPose) -> f64 {
-        normalize_angle(to.theta_rad - from.theta_rad)
+    fn heading_change(from: Pose2D, to: Pose2D) -> f64 {
+        sf_shared::se2::angle_between_rad(from.theta_rad, to.theta_rad)
     }
 
     #[test]
@@ -1400,7 +1390,7 @@ mod tests {
             people: vec![(2.0, 0.0)],
             person_radius_m: 0.2,
         };
-        let pose = SimPose::default();
+        let pose = Pose2D::default();
         // Discs 3 and 4 face +-10 degrees from (245, +-27) mm: the person's
         // near side is 2 - 0.2 - 0.245 m away.
         for disc in [3, 4] {
@@ -1417,7 +1407,7 @@ mod tests {
         assert_eq!(scene.range_m(&pose, 7, 5.0), None);
         assert_eq!(scene.range_m(&pose, 99, 5.0), None);
         // Turned to face the wall, the front discs hear it instead.
-        let turned = SimPose {
+        let turned = Pose2D {
             theta_rad: std::f64::consts::PI,
             ..pose
         };

@@ -16,6 +16,7 @@ use robot_agent::capture::StereoSource;
 use robot_agent::pioneer::{LinkOpener, PioneerConfig, PioneerHandle, SerialOpener};
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
+use sf_shared::se2::angle_between_rad;
 use sf_shared::session::{free_loopback_port, open};
 use sf_shared::unix_time_ns;
 use sf_shared::wire::{
@@ -327,9 +328,7 @@ impl FakeServer {
                 let now = Instant::now();
                 let truth = sim.snapshot().true_pose;
                 let (px, py) = path(now.duration_since(start).as_secs_f64());
-                let (dx, dy) = (px - truth.x_m, py - truth.y_m);
-                let (s, c) = truth.theta_rad.sin_cos();
-                let (x, y) = (c * dx + s * dy, -s * dx + c * dy);
+                let (x, y) = truth.inverse_transform_point(px, py);
                 sequence += 1;
                 pending.push_back((
                     now + latency,
@@ -415,9 +414,7 @@ pub fn speed_m_per_s(s: &SimSnapshot) -> f64 {
 pub fn range_bearing_to(s: &SimSnapshot, x: f64, y: f64) -> (f64, f64) {
     let p = s.true_pose;
     let (dx, dy) = (x - p.x_m, y - p.y_m);
-    let bearing = dy.atan2(dx) - p.theta_rad;
-    let bearing = bearing.sin().atan2(bearing.cos());
-    (dx.hypot(dy), bearing)
+    (dx.hypot(dy), angle_between_rad(p.theta_rad, dy.atan2(dx)))
 }
 
 /// Starts following and waits until the robot drives faster than `speed`.

@@ -14,6 +14,7 @@
 //! The robot agent never depends on this crate.
 
 pub mod appearance;
+pub mod camera;
 pub mod geometry;
 pub mod mask;
 pub mod render;
@@ -25,6 +26,7 @@ pub use appearance::{
     builtin_appearance, builtin_names, default_asset_dirs, Appearance, AppearanceSpec, Facing,
     PeopleMode,
 };
+pub use camera::{CameraImperfections, CameraPair, FrameCameras, RigError};
 pub use geometry::{Eye, ImageRect, RobotPose};
 pub use render::{
     composite_pair, composite_pair_skewed, Backdrop, Lighting, PersonTruth, PlacedPerson,

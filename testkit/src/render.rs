@@ -15,6 +15,7 @@ use opencv::{core, imgproc};
 use sf_shared::geometry::PinholeRig;
 
 use crate::appearance::{find_asset, full_alpha, read_bgr, Appearance};
+use crate::camera::{EyeResponse, FrameCameras};
 use crate::geometry::{
     bearing_rad, billboard_rect, visible_fraction, Billboard, Eye, ImageRect, RobotPose,
 };
@@ -170,15 +171,52 @@ pub struct PlacedPerson<'a> {
     pub forward_m: f64,
     /// Left of the robot's centre, metres.
     pub left_m: f64,
+    /// How far they move relative to the robot during the exposure,
+    /// `(forward_m, left_m)`, centred on the capture (from half the
+    /// exposure before it to half after): imperfect cameras smear them
+    /// along its image. Zero: standing still.
+    pub motion_m: (f64, f64),
 }
 
 impl<'a> PlacedPerson<'a> {
-    /// `appearance` at depth `forward_m`, `left_m` to the left.
+    /// `appearance` at depth `forward_m`, `left_m` to the left, still.
     pub fn new(appearance: &'a Appearance, forward_m: f64, left_m: f64) -> Self {
         Self {
             appearance,
             forward_m,
             left_m,
+            motion_m: (0.0, 0.0),
+        }
+    }
+
+    /// The same person moving by `motion_m` (forward, left) relative to the
+    /// robot over the exposure.
+    pub fn moving(mut self, motion_m: (f64, f64)) -> Self {
+        self.motion_m = motion_m;
+        self
+    }
+
+    /// Their image motion in `eye` over the exposure, pixels `(du, dv)`
+    /// (the centre of the billboard from the exposure's start to its end).
+    fn image_motion_px(&self, rig: &PinholeRig, camera_height_m: f64, eye: Eye) -> (f64, f64) {
+        let (df, dl) = self.motion_m;
+        if df == 0.0 && dl == 0.0 {
+            return (0.0, 0.0);
+        }
+        let at = |s: f64| {
+            let b = Billboard {
+                forward_m: self.forward_m + s * df,
+                left_m: self.left_m + s * dl,
+                ..self.billboard()
+            };
+            billboard_rect(rig, camera_height_m, eye, &b)
+        };
+        match (at(-0.5), at(0.5)) {
+            (Some(a), Some(b)) => (
+                b.centre_u() - a.centre_u(),
+                (b.v0 + b.v1 - a.v0 - a.v1) / 2.0,
+            ),
+            _ => (0.0, 0.0),
         }
     }
 
@@ -210,6 +248,10 @@ pub struct SceneView<'a> {
     pub noise_sigma: f64,
     /// Seed of the noise; each eye draws its own stream from it.
     pub noise_seed: u64,
+    /// Imperfect cameras ([`crate::camera`]) in this frame: each eye's own
+    /// response and noise (instead of `noise_sigma` / `noise_seed`), motion
+    /// blur, the right eye's offset and roll. `None`: ideal cameras.
+    pub cameras: Option<FrameCameras>,
 }
 
 impl<'a> SceneView<'a> {
@@ -223,6 +265,7 @@ impl<'a> SceneView<'a> {
             lighting: Lighting::default(),
             noise_sigma: 0.0,
             noise_seed: 0,
+            cameras: None,
         }
     }
 }
@@ -372,20 +415,178 @@ pub fn render_eye(
         .collect();
     let mut order: Vec<usize> = (0..people.len()).collect();
     order.sort_by(|&a, &b| people[b].forward_m.total_cmp(&people[a].forward_m));
+    let blur_people = view.cameras.is_some_and(|c| c.motion_blur);
     for i in order {
         if let Some(rect) = rects[i] {
-            draw_billboard(&mut frame, people[i].appearance, &rect)?;
+            let smear_px = if blur_people {
+                people[i].image_motion_px(rig, view.camera_height_m, eye)
+            } else {
+                (0.0, 0.0)
+            };
+            draw_billboard(&mut frame, people[i].appearance, &rect, smear_px)?;
         }
     }
-    apply_lighting(&mut frame, view.lighting)?;
-    if view.noise_sigma > 0.0 {
-        let eye_salt = match eye {
-            Eye::Left => 0x1EF7,
-            Eye::Right => 0x6127,
-        };
-        add_noise(&mut frame, view.noise_sigma, view.noise_seed ^ eye_salt)?;
+    let Some(cameras) = view.cameras else {
+        apply_lighting(&mut frame, view.lighting)?;
+        if view.noise_sigma > 0.0 {
+            let eye_salt = match eye {
+                Eye::Left => 0x1EF7,
+                Eye::Right => 0x6127,
+            };
+            add_noise(&mut frame, view.noise_sigma, view.noise_seed ^ eye_salt)?;
+        }
+        return Ok(frame);
+    };
+    // The optics first (smear over the exposure, the right camera's pose),
+    // then the sensor (response, noise); JPEG is the robot agent's.
+    if cameras.motion_blur {
+        smear(&mut frame, cameras.turn_blur_px, 0.0)?;
+    }
+    if eye == Eye::Right {
+        offset_and_roll(
+            &mut frame,
+            rig,
+            cameras.right_vertical_px,
+            cameras.right_roll_rad,
+        )?;
+    }
+    let own = cameras.eye(eye);
+    apply_response(&mut frame, view.lighting, &own.response)?;
+    if own.response.noise_sigma > 0.0 {
+        add_noise(&mut frame, own.response.noise_sigma, own.noise_seed)?;
     }
     Ok(frame)
+}
+
+/// The scene's lighting and then one eye's response, as one table per
+/// channel: `out = 255 * (gain * wb_c * light(in/255))^gamma`, saturated.
+pub fn apply_response(
+    frame: &mut Mat,
+    lighting: Lighting,
+    response: &EyeResponse,
+) -> Result<(), KitError> {
+    let table: Vec<Vec3b> = (0..256)
+        .map(|i| {
+            let x = f64::from(i) / 255.0;
+            let lit = (lighting.gain * x.powf(lighting.gamma)).clamp(0.0, 1.0);
+            Vec3b::from(response.white_balance.map(|wb| {
+                let sensed = (response.gain * wb * lit).clamp(0.0, 1.0);
+                (255.0 * sensed.powf(response.gamma))
+                    .round()
+                    .clamp(0.0, 255.0) as u8
+            }))
+        })
+        .collect();
+    let lut = Mat::from_slice(&table).map_err(KitError::cv("building the response table"))?;
+    let mut out = Mat::default();
+    core::lut(&*frame, &lut, &mut out).map_err(KitError::cv("applying the cameras' response"))?;
+    *frame = out;
+    Ok(())
+}
+
+/// A normalised kernel that averages along the segment from `-(du, dv)/2`
+/// to `+(du, dv)/2` (a box blur along a motion), sampled finely and
+/// splatted bilinearly; `None` when the motion is under a quarter pixel.
+fn line_kernel(du: f64, dv: f64) -> Result<Option<Mat>, KitError> {
+    let length = du.hypot(dv);
+    if !length.is_finite() || length < 0.25 {
+        return Ok(None);
+    }
+    let rx = (du.abs() / 2.0).ceil() as i32 + 1;
+    let ry = (dv.abs() / 2.0).ceil() as i32 + 1;
+    let (w, h) = (2 * rx + 1, 2 * ry + 1);
+    let mut weights = vec![0f32; (w * h) as usize];
+    let samples = (length * 8.0).ceil() as i32 + 1;
+    for k in 0..samples {
+        let s = f64::from(k) / f64::from(samples - 1) - 0.5;
+        let (x, y) = (f64::from(rx) + s * du, f64::from(ry) + s * dv);
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        for (cx, cy, wgt) in [
+            (x0, y0, (1.0 - fx) * (1.0 - fy)),
+            (x0 + 1.0, y0, fx * (1.0 - fy)),
+            (x0, y0 + 1.0, (1.0 - fx) * fy),
+            (x0 + 1.0, y0 + 1.0, fx * fy),
+        ] {
+            let (cx, cy) = (cx as i32, cy as i32);
+            if (0..w).contains(&cx) && (0..h).contains(&cy) {
+                weights[(cy * w + cx) as usize] += wgt as f32;
+            }
+        }
+    }
+    let total: f32 = weights.iter().sum();
+    for v in &mut weights {
+        *v /= total;
+    }
+    let flat = Mat::from_slice(&weights).map_err(KitError::cv("building a blur kernel"))?;
+    let kernel = flat
+        .reshape(1, h)
+        .map_err(KitError::cv("shaping a blur kernel"))?
+        .try_clone()
+        .map_err(KitError::cv("copying a blur kernel"))?;
+    Ok(Some(kernel))
+}
+
+/// Box-blurs `image` along the motion `(du, dv)` pixels, centred (edges
+/// replicated); nothing under a quarter pixel.
+pub fn smear(image: &mut Mat, du: f64, dv: f64) -> Result<(), KitError> {
+    smear_with_border(image, du, dv, core::BORDER_REPLICATE)
+}
+
+fn smear_with_border(image: &mut Mat, du: f64, dv: f64, border: i32) -> Result<(), KitError> {
+    let Some(kernel) = line_kernel(du, dv)? else {
+        return Ok(());
+    };
+    let mut out = Mat::default();
+    imgproc::filter_2d(
+        &*image,
+        &mut out,
+        -1,
+        &kernel,
+        core::Point::new(-1, -1),
+        0.0,
+        border,
+    )
+    .map_err(KitError::cv("smearing over the exposure"))?;
+    *image = out;
+    Ok(())
+}
+
+/// Moves the image `down_px` down and rolls it by `roll_rad` about the
+/// principal point (the right camera's residual misalignment); edges
+/// replicated.
+fn offset_and_roll(
+    frame: &mut Mat,
+    rig: &PinholeRig,
+    down_px: f64,
+    roll_rad: f64,
+) -> Result<(), KitError> {
+    if down_px == 0.0 && roll_rad == 0.0 {
+        return Ok(());
+    }
+    // OpenCV addresses pixel centres: the principal point is at c - 0.5.
+    let centre = core::Point2f::new((rig.cx_px - 0.5) as f32, (rig.cy_px - 0.5) as f32);
+    let mut affine = imgproc::get_rotation_matrix_2d(centre, roll_rad.to_degrees(), 1.0)
+        .map_err(KitError::cv("building the roll"))?;
+    *affine
+        .at_2d_mut::<f64>(1, 2)
+        .map_err(KitError::cv("offsetting the right eye"))? += down_px;
+    let mut out = Mat::default();
+    let size = frame
+        .size()
+        .map_err(KitError::cv("reading the frame size"))?;
+    imgproc::warp_affine(
+        &*frame,
+        &mut out,
+        &affine,
+        size,
+        imgproc::INTER_LINEAR,
+        core::BORDER_REPLICATE,
+        Scalar::default(),
+    )
+    .map_err(KitError::cv("rolling the right eye"))?;
+    *frame = out;
+    Ok(())
 }
 
 /// The backdrop image window for the robot's heading, or the plain wall.
@@ -457,7 +658,13 @@ fn draw_floor(
 /// Draws `person` so that its crop exactly fills `rect` (continuous
 /// coordinates), clipped to the frame, through its alpha (a cut-out) or
 /// whole (a rectangle). Pixels where the warped alpha is 0 are not touched.
-fn draw_billboard(frame: &mut Mat, person: &Appearance, rect: &ImageRect) -> Result<(), KitError> {
+/// `smear_px` is the person's image motion over the exposure (zero: sharp).
+fn draw_billboard(
+    frame: &mut Mat,
+    person: &Appearance,
+    rect: &ImageRect,
+    smear_px: (f64, f64),
+) -> Result<(), KitError> {
     if rect.width() < 1.0 || rect.height() < 1.0 {
         return Ok(());
     }
@@ -482,7 +689,10 @@ fn draw_billboard(frame: &mut Mat, person: &Appearance, rect: &ImageRect) -> Res
     let sy = rect.height() / f64::from(source.rows());
     // The edges ramp over one source pixel centred on the exact edge; the
     // window must hold the whole ramp or the cut would shift the edge.
-    let margin = (sx.max(sy) / 2.0).ceil() as i32 + 1;
+    // A smear spreads it by half its motion either way.
+    let margin = (sx.max(sy) / 2.0).ceil() as i32
+        + 1
+        + (smear_px.0.abs().max(smear_px.1.abs()) / 2.0).ceil() as i32;
     let (fw, fh) = (frame.cols(), frame.rows());
     let u0 = (rect.u0.floor() as i32 - margin).max(0);
     let v0 = (rect.v0.floor() as i32 - margin).max(0);
@@ -526,6 +736,10 @@ fn draw_billboard(frame: &mut Mat, person: &Appearance, rect: &ImageRect) -> Res
         Scalar::default(),
     )
     .map_err(KitError::cv("warping the mask"))?;
+    // Colour and coverage smear alike (premultiplied), against nothing
+    // outside the window.
+    smear_with_border(&mut fg, smear_px.0, smear_px.1, core::BORDER_CONSTANT)?;
+    smear_with_border(&mut alpha, smear_px.0, smear_px.1, core::BORDER_CONSTANT)?;
     let window_rect = Rect::new(u0, v0, u1 - u0, v1 - v0);
     let mut blended = Mat::roi(frame, window_rect)
         .map_err(KitError::cv("selecting the billboard window"))?
@@ -965,6 +1179,349 @@ mod tests {
         assert_eq!(
             pixel(&frame, 100, 100).expect("px"),
             WALL_BGR.map(|c| c as u8)
+        );
+    }
+
+    /// A frame whose cameras are drawn from `seed`, with `noise` sensor
+    /// noise in both eyes and everything else at its defaults.
+    fn imperfect(seed: u64, noise: f64) -> FrameCameras {
+        let settings = crate::camera::CameraImperfections {
+            noise_sigma_dn: [noise, noise],
+            ..Default::default()
+        };
+        crate::camera::CameraPair::draw(&settings, seed)
+            .expect("imperfect")
+            .frame(0.0, 0, 0.0, PinholeRig::paper().focal_px)
+    }
+
+    /// Imperfect cameras with a neutral, noiseless response (blur and the
+    /// right eye's pose only).
+    fn neutral_cameras() -> FrameCameras {
+        let mut cameras = imperfect(1, 0.0);
+        for eye in [&mut cameras.left, &mut cameras.right] {
+            eye.response.gain = 1.0;
+            eye.response.gamma = 1.0;
+            eye.response.white_balance = [1.0; 3];
+        }
+        cameras
+    }
+
+    /// A plain wall, no floor.
+    fn wall_only() -> Backdrop {
+        Backdrop {
+            strip: None,
+            period_px: 1,
+            floor_tile_m: None,
+        }
+    }
+
+    fn mean_of(frame: &Mat) -> [f64; 3] {
+        let m = core::mean(frame, &core::no_array()).expect("mean");
+        [m[0], m[1], m[2]]
+    }
+
+    #[test]
+    fn the_response_applies_gain_white_balance_and_gamma_per_channel() {
+        let flat =
+            |v| Mat::new_rows_cols_with_default(4, 4, core::CV_8UC3, Scalar::all(v)).expect("mat");
+        let mut frame = flat(128.0);
+        let response = EyeResponse {
+            gain: 1.0,
+            gamma: 1.0,
+            white_balance: [1.03, 1.0, 0.97],
+            noise_sigma: 0.0,
+        };
+        apply_response(&mut frame, Lighting::default(), &response).expect("response");
+        // 128 * 1.03 = 131.8, 128 * 0.97 = 124.2
+        assert_eq!(pixel(&frame, 0, 0).expect("px"), [132, 128, 124]);
+        let mut frame = flat(128.0);
+        let response = EyeResponse {
+            gain: 1.05,
+            gamma: 1.05,
+            white_balance: [1.0; 3],
+            noise_sigma: 0.0,
+        };
+        apply_response(&mut frame, Lighting::default(), &response).expect("response");
+        // 255 * (1.05 * 128 / 255)^1.05 = 131.1
+        let expected = (255.0 * (1.05 * 128.0 / 255.0f64).powf(1.05)).round() as u8;
+        assert_eq!(expected, 130);
+        assert_eq!(pixel(&frame, 0, 0).expect("px"), [expected; 3]);
+        // The scene's lighting comes first.
+        let mut frame = flat(128.0);
+        let dark = Lighting {
+            gain: 0.5,
+            gamma: 1.0,
+        };
+        let neutral = EyeResponse {
+            gain: 1.0,
+            gamma: 1.0,
+            white_balance: [1.0; 3],
+            noise_sigma: 0.0,
+        };
+        apply_response(&mut frame, dark, &neutral).expect("response");
+        assert_eq!(pixel(&frame, 0, 0).expect("px"), [64, 64, 64]);
+    }
+
+    #[test]
+    fn imperfect_eyes_differ_and_repeat_bit_for_bit() {
+        let backdrop = Backdrop::plain_floor(0.5);
+        let person = solid([40.0, 120.0, 200.0], 1.7);
+        let placed = [PlacedPerson::new(&person, 2.5, 0.1)];
+        let mut view = SceneView::paper(&backdrop);
+        let ideal = composite_pair(&view, &placed).expect("render");
+        view.cameras = Some(imperfect(5, 2.5));
+        let a = composite_pair(&view, &placed).expect("render");
+        let b = composite_pair(&view, &placed).expect("render");
+        let diff = |x: &Mat, y: &Mat| {
+            let mut d = Mat::default();
+            core::absdiff(x, y, &mut d).expect("absdiff");
+            core::sum_elems(&d).expect("sum").0.iter().sum::<f64>()
+        };
+        assert_eq!(diff(&a.left, &b.left), 0.0, "seeded: the same pixels");
+        assert_eq!(diff(&a.right, &b.right), 0.0, "seeded: the same pixels");
+        assert!(diff(&a.left, &ideal.left) > 0.0);
+        // The eyes' responses differ: their mean colours over the wall
+        // (above the horizon, no person) differ by more than noise would.
+        let wall = Rect::new(0, 0, 640, 50);
+        let (l, r) = (
+            mean_of(
+                &Mat::roi(&a.left, wall)
+                    .expect("roi")
+                    .try_clone()
+                    .expect("c"),
+            ),
+            mean_of(
+                &Mat::roi(&a.right, wall)
+                    .expect("roi")
+                    .try_clone()
+                    .expect("c"),
+            ),
+        );
+        assert!(
+            l.iter().zip(&r).any(|(x, y)| (x - y).abs() > 0.5),
+            "left {l:?}, right {r:?}"
+        );
+        // Each eye's wall is its response to the wall colour (noise averages
+        // out over 64,000 pixels).
+        let cameras = view.cameras.expect("set");
+        for (eye, mean) in [(&cameras.left, l), (&cameras.right, r)] {
+            let resp = eye.response;
+            for c in 0..3 {
+                let x = WALL_BGR[c] / 255.0;
+                let want = 255.0 * (resp.gain * resp.white_balance[c] * x).powf(resp.gamma);
+                assert!(
+                    (mean[c] - want).abs() < 0.8,
+                    "channel {c}: {} vs {want} ({resp:?}, {l:?} {r:?})",
+                    mean[c]
+                );
+            }
+        }
+        // The noise of each eye has that eye's sigma.
+        let quiet = Some(imperfect(5, 0.0));
+        let mut still = view;
+        still.cameras = quiet;
+        let clean = render_eye(&still, Eye::Left, &placed).expect("render");
+        let mut d = Mat::default();
+        core::subtract(&a.left, &clean, &mut d, &core::no_array(), core::CV_16SC3).expect("sub");
+        let (mut mean, mut sd) = (Scalar::default(), Scalar::default());
+        core::mean_std_dev(&d, &mut mean, &mut sd, &core::no_array()).expect("stats");
+        assert!((sd[1] - 2.5).abs() < 0.25, "{sd:?}");
+        // Another frame, another noise.
+        let mut next = view;
+        next.cameras = Some(
+            crate::camera::CameraPair::draw(
+                &crate::camera::CameraImperfections {
+                    noise_sigma_dn: [2.5, 2.5],
+                    ..Default::default()
+                },
+                5,
+            )
+            .expect("imperfect")
+            .frame(0.0, 1, 0.0, PinholeRig::paper().focal_px),
+        );
+        let c = composite_pair(&next, &placed).expect("render");
+        assert!(diff(&a.left, &c.left) > 0.0);
+    }
+
+    #[test]
+    fn perfect_cameras_ignore_motion_and_give_the_ideal_pixels() {
+        let backdrop = Backdrop::plain_floor(0.5);
+        let person = solid([40.0, 120.0, 200.0], 1.7);
+        let mut view = SceneView::paper(&backdrop);
+        view.noise_sigma = 2.0;
+        view.noise_seed = 9;
+        let still = [PlacedPerson::new(&person, 2.5, 0.1)];
+        let moving = [PlacedPerson::new(&person, 2.5, 0.1).moving((0.0, 0.05))];
+        let a = composite_pair(&view, &still).expect("render");
+        let b = composite_pair(&view, &moving).expect("render");
+        for (x, y) in [(&a.left, &b.left), (&a.right, &b.right)] {
+            let mut d = Mat::default();
+            core::absdiff(x, y, &mut d).expect("absdiff");
+            assert_eq!(
+                core::count_non_zero(&d.reshape(1, 0).expect("r")).expect("n"),
+                0
+            );
+        }
+    }
+
+    /// Columns of row `row` whose colour is strictly between the wall's and
+    /// the person's (the smeared edge), and the coloured centre.
+    fn edge_columns(frame: &Mat, row: i32, bgr: [u8; 3]) -> (usize, f64) {
+        let wall = WALL_BGR.map(|c| c as u8);
+        let mixed = (0..frame.cols())
+            .filter(|&col| {
+                let px = pixel(frame, row, col).expect("px");
+                let f = (f64::from(px[2]) - f64::from(wall[2]))
+                    / (f64::from(bgr[2]) - f64::from(wall[2]));
+                (0.05..0.95).contains(&f)
+            })
+            .count();
+        (mixed, coloured_centre(frame, row, bgr, wall))
+    }
+
+    #[test]
+    fn a_moving_person_is_smeared_along_their_motion_about_their_place() {
+        let backdrop = wall_only();
+        let person = solid([0.0, 0.0, 250.0], 1.7);
+        let mut view = SceneView::paper(&backdrop);
+        // Neutral response: only the blur changes pixels here.
+        let mut cameras = neutral_cameras();
+        cameras.right_vertical_px = 0.0;
+        cameras.right_roll_rad = 0.0;
+        view.cameras = Some(cameras);
+        let row = view.rig.cy_px as i32;
+        let still = [PlacedPerson::new(&person, 5.0, 0.3)];
+        // 2.5 m/s across over 20 ms at 5 m: f * 0.05 / 5 = 6.3 px.
+        let moving = [PlacedPerson::new(&person, 5.0, 0.3).moving((0.0, 0.05))];
+        let sharp = render_eye(&view, Eye::Left, &still).expect("render");
+        let smeared = render_eye(&view, Eye::Left, &moving).expect("render");
+        let (sharp_edge, sharp_centre) = edge_columns(&sharp, row, [0, 0, 250]);
+        let (smeared_edge, smeared_centre) = edge_columns(&smeared, row, [0, 0, 250]);
+        assert!(sharp_edge <= 4, "{sharp_edge} mixed columns when still");
+        // Two edges, each ramp about 6 px longer.
+        assert!(
+            (sharp_edge + 8..=sharp_edge + 14).contains(&smeared_edge),
+            "{smeared_edge} mixed columns, {sharp_edge} still"
+        );
+        assert!(
+            (smeared_centre - sharp_centre).abs() < 0.1,
+            "centred on the capture: {smeared_centre} vs {sharp_centre}"
+        );
+        // Walking straight at the camera hardly smears the columns.
+        let approaching = [PlacedPerson::new(&person, 5.0, 0.3).moving((-0.05, 0.0))];
+        let radial = render_eye(&view, Eye::Left, &approaching).expect("render");
+        let (radial_edge, _) = edge_columns(&radial, row, [0, 0, 250]);
+        assert!(
+            radial_edge <= sharp_edge + 2,
+            "{radial_edge} vs {sharp_edge}"
+        );
+        // (the smear follows the billboard's centre: a zoom is not modelled)
+    }
+
+    #[test]
+    fn a_turn_smears_the_whole_frame_horizontally() {
+        let mut image =
+            Mat::new_rows_cols_with_default(3, 40, core::CV_8UC3, Scalar::all(0.0)).expect("m");
+        for row in 0..3 {
+            for col in 20..40 {
+                *image.at_2d_mut::<Vec3b>(row, col).expect("px") = Vec3b::from([200, 200, 200]);
+            }
+        }
+        let mut smeared = image.clone();
+        smear(&mut smeared, 8.0, 0.0).expect("smear");
+        let ramp: Vec<u8> = (0..40)
+            .map(|c| pixel(&smeared, 1, c).expect("px")[0])
+            .collect();
+        let partial = ramp.iter().filter(|&&v| v > 2 && v < 198).count();
+        assert!((7..=9).contains(&partial), "{ramp:?}");
+        // Centred on the edge: half way up at the edge itself.
+        assert!(
+            (i32::from(ramp[20]) + i32::from(ramp[19]) - 200).abs() <= 15,
+            "{ramp:?}"
+        );
+        assert_eq!(
+            pixel(&smeared, 0, 1).expect("px"),
+            pixel(&smeared, 2, 1).expect("px")
+        );
+        let mut tiny = image.clone();
+        smear(&mut tiny, 0.2, 0.0).expect("smear");
+        assert_eq!(
+            pixel(&tiny, 1, 20).expect("px"),
+            [200, 200, 200],
+            "under 1/4 px: none"
+        );
+        // Through the renderer: a turning robot's floor is smeared.
+        let backdrop = Backdrop::plain_floor(0.5);
+        let mut view = SceneView::paper(&backdrop);
+        let mut cameras = imperfect(2, 0.0);
+        view.cameras = Some(cameras);
+        let straight = render_eye(&view, Eye::Left, &[]).expect("render");
+        cameras.turn_blur_px = 6.0;
+        view.cameras = Some(cameras);
+        let turning = render_eye(&view, Eye::Left, &[]).expect("render");
+        let changes = |f: &Mat| {
+            (1..640)
+                .filter(|&c| pixel(f, 400, c).expect("px") != pixel(f, 400, c - 1).expect("px"))
+                .count()
+        };
+        assert!(
+            changes(&turning) > 2 * changes(&straight),
+            "{} vs {}",
+            changes(&turning),
+            changes(&straight)
+        );
+    }
+
+    #[test]
+    fn the_right_eye_is_offset_and_rolled_the_left_is_not() {
+        let backdrop = wall_only();
+        let person = solid([0.0, 0.0, 250.0], 1.0);
+        let mut view = SceneView::paper(&backdrop);
+        let mut cameras = neutral_cameras();
+        let placed = [PlacedPerson::new(&person, 2.0, 0.0)];
+        // The top edge's sub-pixel row at column `col`.
+        let top = |frame: &Mat, col: i32| {
+            let wall = f64::from(WALL_BGR[2] as u8);
+            (0..frame.rows())
+                .map(|row| {
+                    let red = f64::from(pixel(frame, row, col).expect("px")[2]);
+                    ((red - wall) / (250.0 - wall)).clamp(0.0, 1.0)
+                })
+                .sum::<f64>()
+        };
+        let mut at = |down_px: f64, roll_deg: f64| {
+            cameras.right_vertical_px = down_px;
+            cameras.right_roll_rad = f64::to_radians(roll_deg);
+            view.cameras = Some(cameras);
+            composite_pair(&view, &placed).expect("render")
+        };
+        let level = at(0.0, 0.0);
+        let low = at(3.0, 0.0);
+        let rolled = at(0.0, 2.0);
+        let mut diff = Mat::default();
+        core::absdiff(&level.left, &low.left, &mut diff).expect("absdiff");
+        assert_eq!(
+            core::count_non_zero(&diff.reshape(1, 0).expect("r")).expect("n"),
+            0
+        );
+        // The person's column height drops by the offset (its rows below
+        // the frame's bottom are cut, so the coloured count falls by it).
+        let centre = level.truth[0].right_rect.expect("drawn").centre_u() as i32;
+        let shift = top(&level.right, centre) - top(&low.right, centre);
+        assert!((shift - 3.0).abs() < 0.15, "{shift}");
+        // A roll moves the two sides of the person's top edge opposite ways.
+        let rect = level.truth[0].right_rect.expect("drawn");
+        let first_red = |frame: &Mat, col: i32| {
+            (0..frame.rows())
+                .find(|&row| pixel(frame, row, col).expect("px")[2] > 200)
+                .expect("red")
+        };
+        let (a, b) = (rect.u0 as i32 + 3, rect.u1 as i32 - 3);
+        let tilt_level = first_red(&level.right, a) - first_red(&level.right, b);
+        let tilt_rolled = first_red(&rolled.right, a) - first_red(&rolled.right, b);
+        assert!(
+            tilt_level == 0 && tilt_rolled != 0,
+            "{tilt_level} {tilt_rolled}"
         );
     }
 }

@@ -128,6 +128,7 @@ impl Scene {
             lighting: Lighting::default(),
             noise_sigma: 0.0,
             noise_seed: 0,
+            cameras: None,
         };
         Ok((
             render_eye(&view, Eye::Left, &placed(&self.rig, left))?,

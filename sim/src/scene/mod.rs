@@ -51,4 +51,7 @@ pub enum SceneError {
     /// `SF_SIM_PEOPLE` holds something else than `cutout` or `rectangle`.
     #[error("SF_SIM_PEOPLE={0:?}: expected cutout or rectangle")]
     BadPeopleMode(String),
+    /// `SF_SIM_CAMERAS` holds something else than `perfect` or `scenario`.
+    #[error("SF_SIM_CAMERAS={0:?}: expected perfect or scenario")]
+    BadCamerasMode(String),
 }

@@ -17,6 +17,9 @@ use sf_shared::config::{
 };
 
 use super::appearance::{builtin_appearance, AppearanceSpec};
+/// How imperfect the two cameras are (the `[cameras]` table): the test
+/// kit's own type.
+pub use sf_test_kit::camera::{CameraImperfections, RigError};
 /// Gain and gamma in force at one time: the compositor's own type.
 pub use sf_test_kit::render::Lighting;
 
@@ -43,6 +46,11 @@ pub struct Scenario {
     /// Mounting and sensor of the cameras.
     #[serde(default)]
     pub camera: CameraSection,
+    /// How the two cameras fall short of ideal ones (per-eye response and
+    /// noise, motion blur, rig error); without the table, realistic
+    /// defaults; `perfect = true` turns it all off.
+    #[serde(default)]
+    pub cameras: CameraImperfections,
     /// What is behind the people.
     #[serde(default)]
     pub background: BackgroundSection,
@@ -345,6 +353,7 @@ impl Validate for Scenario {
         check_range(prefix, "frame_rate_hz", self.frame_rate_hz, 0.5, 60.0)?;
         self.rig.validate(&key_path(prefix, "rig"))?;
         self.camera.validate(&key_path(prefix, "camera"))?;
+        self.cameras.validate(&key_path(prefix, "cameras"))?;
         self.background.validate(&key_path(prefix, "background"))?;
         for (i, appearance) in self.appearances.iter().enumerate() {
             appearance.validate(&key_path(prefix, &format!("appearance[{i}]")))?;
@@ -522,6 +531,28 @@ waypoints = [{ t_s = 0.0, x_m = 2.0, y_m = 0.0 }, { t_s = 4.0, x_m = 6.0, y_m = 
         assert_eq!(s.background.image, None);
         assert!(s.background.floor);
         assert_eq!(s.target().map(|t| t.name.as_str()), Some("target"));
+    }
+
+    #[test]
+    fn cameras_are_imperfect_by_default_and_the_table_is_optional() {
+        let s = minimal();
+        assert_eq!(s.cameras, CameraImperfections::default());
+        assert!(!s.cameras.perfect);
+        let perfect = Scenario::from_toml(&format!("{MINIMAL}\n[cameras]\nperfect = true\n"), "t")
+            .expect("parses");
+        assert!(perfect.cameras.perfect);
+        let tuned = Scenario::from_toml(
+            &format!("{MINIMAL}\n[cameras]\nexposure_s = 0.03\n[cameras.rig_error]\nbaseline_mm = -1.0\n"),
+            "t",
+        )
+        .expect("parses");
+        assert_eq!(tuned.cameras.exposure_s, 0.03);
+        assert_eq!(tuned.cameras.rig_error.baseline_mm, -1.0);
+        assert_eq!(tuned.cameras.rig_error.focal_percent, 0.5);
+        let err = error_of(&format!("{MINIMAL}\n[cameras]\nexposure = 0.03\n"));
+        assert!(err.contains("exposure"), "{err}");
+        let err = error_of(&format!("{MINIMAL}\n[cameras]\ngain_spread = 0.9\n"));
+        assert!(err.contains("cameras.gain_spread"), "{err}");
     }
 
     #[test]

@@ -59,6 +59,12 @@ pub struct RobotTruth {
 pub trait PoseProvider: Send {
     /// The robot's true state now.
     fn robot_truth(&self) -> RobotTruth;
+
+    /// The robot's true turn rate now, radians per second, positive left
+    /// (what smears the cameras' frames; none by default).
+    fn turn_rate_rad_per_s(&self) -> f64 {
+        0.0
+    }
 }
 
 impl PoseProvider for SimHandle {
@@ -72,6 +78,10 @@ impl PoseProvider for SimHandle {
             },
             speed_mps: snapshot.speed_mm_per_s / 1000.0,
         }
+    }
+
+    fn turn_rate_rad_per_s(&self) -> f64 {
+        self.snapshot().turn_deg_per_s.to_radians()
     }
 }
 
@@ -461,9 +471,10 @@ impl StereoSource for SimStereoSource {
             return Err(CaptureError::EndOfStream(self.describe()));
         }
         let robot = self.robot.robot_truth();
+        let turn_rad_per_s = self.robot.turn_rate_rad_per_s();
         let pair = self
             .world
-            .render(robot.pose, t_s, frame)
+            .render_moving(robot.pose, robot.speed_mps, turn_rad_per_s, t_s, frame)
             .map_err(|err| CaptureError::Grab {
                 what: self.describe(),
                 detail: err.to_string(),

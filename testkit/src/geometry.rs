@@ -13,6 +13,7 @@
 //! `1/Z` and its horizontal offset between the eyes is exactly `b*f/Z`.
 
 use sf_shared::geometry::PinholeRig;
+use sf_shared::wire::Pose2D;
 
 /// Which camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,20 +47,24 @@ pub struct RobotPose {
 }
 
 impl RobotPose {
+    /// The same pose as the planar transform of `sf_shared::se2`.
+    pub fn se2(&self) -> Pose2D {
+        Pose2D::new(self.x_m, self.y_m, self.heading_rad)
+    }
+
     /// A world floor point in the robot's frame: `(forward_m, left_m)`.
     pub fn to_robot_frame(&self, x_m: f64, y_m: f64) -> (f64, f64) {
-        let (dx, dy) = (x_m - self.x_m, y_m - self.y_m);
-        let (sin, cos) = self.heading_rad.sin_cos();
-        (dx * cos + dy * sin, -dx * sin + dy * cos)
+        self.se2().inverse_transform_point(x_m, y_m)
+    }
+
+    /// A world direction (a step, not a place) in the robot's frame.
+    pub fn direction_in_robot_frame(&self, dx_m: f64, dy_m: f64) -> (f64, f64) {
+        self.se2().inverse_rotate(dx_m, dy_m)
     }
 
     /// A point of the robot's frame in the world.
     pub fn to_world(&self, forward_m: f64, left_m: f64) -> (f64, f64) {
-        let (sin, cos) = self.heading_rad.sin_cos();
-        (
-            self.x_m + forward_m * cos - left_m * sin,
-            self.y_m + forward_m * sin + left_m * cos,
-        )
+        self.se2().transform_point(forward_m, left_m)
     }
 }
 
@@ -286,6 +291,13 @@ mod tests {
         };
         let (f, l) = facing_left.to_robot_frame(0.0, 2.0);
         assert!((f - 2.0).abs() < 1e-12 && l.abs() < 1e-12);
+        // A step along +y is forward wherever the robot stands.
+        let away = RobotPose {
+            x_m: 5.0,
+            ..facing_left
+        };
+        let (f, l) = away.direction_in_robot_frame(0.0, 0.3);
+        assert!((f - 0.3).abs() < 1e-12 && l.abs() < 1e-12);
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! the target.
 
 use serde::{Deserialize, Serialize};
+use sf_shared::se2::angle_between_rad;
 
 /// The robot's true motion at one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,17 +59,6 @@ pub struct MotionProfile {
     pub turn_jerk_rad_per_s3: Spread,
 }
 
-/// Wraps an angle difference into (-pi, pi].
-fn wrapped(d: f64) -> f64 {
-    let two_pi = std::f64::consts::TAU;
-    let d = d.rem_euclid(two_pi);
-    if d > std::f64::consts::PI {
-        d - two_pi
-    } else {
-        d
-    }
-}
-
 /// Finite-difference derivative of `(t, value)` samples: one value per
 /// consecutive pair, at the pair's mid-time. Pairs with no time between
 /// them are skipped.
@@ -91,7 +81,7 @@ pub fn turn_rates(samples: &[MotionSample]) -> Vec<(f64, f64)> {
             (dt > 1e-9).then(|| {
                 (
                     (w[0].t_s + w[1].t_s) / 2.0,
-                    wrapped(w[1].heading_rad - w[0].heading_rad) / dt,
+                    angle_between_rad(w[0].heading_rad, w[1].heading_rad) / dt,
                 )
             })
         })

@@ -12,7 +12,9 @@ use std::path::PathBuf;
 
 use e2e_tests::workspace_root;
 use perception_server::pose::pipeline::{Detection, PoseConfig, PosePipeline};
-use sf_sim::scene::{default_asset_dirs, ImageRect, RobotPose, Scenario, World};
+use sf_sim::scene::{Scenario, World};
+use sf_test_kit::appearance::default_asset_dirs;
+use sf_test_kit::geometry::{ImageRect, RobotPose};
 
 /// Distances behind the target the robot is placed at, metres.
 const DISTANCES_M: [f64; 5] = [1.5, 2.0, 3.0, 4.5, 6.0];

@@ -6,7 +6,9 @@ use std::path::PathBuf;
 
 use e2e_tests::workspace_root;
 use opencv::prelude::*;
-use sf_sim::scene::{default_asset_dirs, RobotPose, Scenario, World};
+use sf_sim::scene::{Scenario, World};
+use sf_test_kit::appearance::default_asset_dirs;
+use sf_test_kit::geometry::RobotPose;
 
 /// The scenarios the issue asks for.
 const REQUIRED: [&str; 7] = [

@@ -30,7 +30,9 @@ use crate::report::build::{assemble, read_run, write_outputs};
 use crate::report::DEFAULT_GOAL_M;
 use crate::scene::source::{frame_record, RobotTruth};
 use crate::scene::truth::RunRecorder;
-use crate::scene::{default_asset_dirs, RobotPose, Scenario, World};
+use crate::scene::{Scenario, World};
+use sf_test_kit::appearance::default_asset_dirs;
+use sf_test_kit::geometry::RobotPose;
 
 /// Arguments of the scene tools.
 #[derive(Debug, Clone, clap::Args)]

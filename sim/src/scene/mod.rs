@@ -1,29 +1,24 @@
 //! The simulated world: scenarios, real-photo people, stereo rendering.
 //!
 //! The simulation shows the real perception server real people: each person
-//! is a crop of a real photo ([`appearance`]) drawn as a billboard at its
-//! true place, in each eye by the exact pinhole geometry of the configured
-//! rig ([`geometry`], [`render`]), so the true range and bearing of every
-//! person are known for each frame. A scenario file ([`scenario`]) says who
-//! walks where, and how the light changes; [`world`] loads it and renders
-//! the pair the robot sees from its true pose at any time; [`source`] is
-//! that as the agent's camera (`robot_agent::capture::StereoSource`), on a
-//! real-time or a lock-step clock; [`truth`] is what every frame writes down.
+//! is a crop of a real photo (`sf_test_kit::appearance`) drawn as a
+//! billboard at its true place, in each eye by the exact pinhole geometry of
+//! the configured rig (`sf_test_kit::geometry`, `sf_test_kit::render`), so
+//! the true range and bearing of every person are known for each frame. A
+//! scenario file ([`scenario`]) says who walks where, and how the light
+//! changes; [`world`] loads it and renders the pair the robot sees from its
+//! true pose at any time; [`source`] is that as the agent's camera
+//! (`robot_agent::capture::StereoSource`), on a real-time or a lock-step
+//! clock; [`truth`] is what every frame writes down.
 //!
 //! Geometry and scenario logic are pure; images are OpenCV `Mat`s (8-bit
 //! BGR, as the capture path hands them on).
 
-pub mod appearance;
-pub mod geometry;
-pub mod render;
 pub mod scenario;
 pub mod source;
 pub mod truth;
 pub mod world;
 
-pub use appearance::{builtin_appearance, default_asset_dirs, Appearance, AppearanceSpec};
-pub use geometry::{Eye, ImageRect, RobotPose};
-pub use render::{composite_pair, Backdrop, PersonTruth, PlacedPerson, RenderedPair, SceneView};
 pub use scenario::{PersonRole, Scenario};
 pub use source::{
     FixedPose, LockStepGate, MeasuredLatency, Pacing, PoseProvider, SimStereoSource, TruthLog,
@@ -51,7 +46,8 @@ pub enum SceneError {
     /// `SF_SIM_PEOPLE` holds something else than `cutout` or `rectangle`.
     #[error("SF_SIM_PEOPLE={0:?}: expected cutout or rectangle")]
     BadPeopleMode(String),
-    /// `SF_SIM_CAMERAS` holds something else than `perfect` or `scenario`.
-    #[error("SF_SIM_CAMERAS={0:?}: expected perfect or scenario")]
+    /// `SF_SIM_CAMERAS` holds something else than `perfect`, `realistic`
+    /// or `scenario`.
+    #[error("SF_SIM_CAMERAS={0:?}: expected perfect, realistic or scenario")]
     BadCamerasMode(String),
 }

@@ -16,7 +16,7 @@ use sf_shared::config::{
     check_range, from_toml_str, key_path, load_toml, ConfigError, RigConfig, Validate,
 };
 
-use super::appearance::{builtin_appearance, AppearanceSpec};
+use sf_test_kit::appearance::{builtin_appearance, AppearanceSpec};
 /// How imperfect the two cameras are (the `[cameras]` table): the test
 /// kit's own type.
 pub use sf_test_kit::camera::{CameraImperfections, RigError};
@@ -537,7 +537,10 @@ waypoints = [{ t_s = 0.0, x_m = 2.0, y_m = 0.0 }, { t_s = 4.0, x_m = 6.0, y_m = 
     fn cameras_are_imperfect_by_default_and_the_table_is_optional() {
         let s = minimal();
         assert_eq!(s.cameras, CameraImperfections::default());
-        assert!(!s.cameras.perfect);
+        assert_eq!(s.cameras.perfect, sf_test_kit::camera::PERFECT_BY_DEFAULT);
+        let on = Scenario::from_toml(&format!("{MINIMAL}\n[cameras]\nperfect = false\n"), "t")
+            .expect("parses");
+        assert_eq!(on.cameras, CameraImperfections::realistic());
         let perfect = Scenario::from_toml(&format!("{MINIMAL}\n[cameras]\nperfect = true\n"), "t")
             .expect("parses");
         assert!(perfect.cameras.perfect);

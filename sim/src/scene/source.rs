@@ -40,11 +40,11 @@ use std::time::{Duration, Instant};
 
 use sf_shared::unix_time_ns;
 
-use super::geometry::RobotPose;
 use super::truth::{FrameRecord, PersonFrame, RunRecorder, TruthLine};
 use super::world::World;
 use robot_agent::capture::{CaptureError, CapturedPair, StereoSource};
 use sf_sim_pioneer::{SimClock, SimHandle};
+use sf_test_kit::geometry::RobotPose;
 
 /// The robot's true state, as the simulation knows it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -548,7 +548,7 @@ pub fn frame_record(
     sequence: u64,
     t_s: f64,
     robot: RobotTruth,
-    truth: &[super::render::PersonTruth],
+    truth: &[sf_test_kit::render::PersonTruth],
 ) -> FrameRecord {
     let people = world
         .people()

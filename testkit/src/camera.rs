@@ -60,8 +60,23 @@ pub struct CameraImperfections {
     pub rig_error: RigError,
 }
 
+/// Whether a scenario without `perfect` in its `[cameras]` table (or
+/// without the table) gets ideal cameras.
+pub const PERFECT_BY_DEFAULT: bool = true;
+
 impl Default for CameraImperfections {
+    /// [`Self::realistic`], off when [`PERFECT_BY_DEFAULT`].
     fn default() -> Self {
+        Self {
+            perfect: PERFECT_BY_DEFAULT,
+            ..Self::realistic()
+        }
+    }
+}
+
+impl CameraImperfections {
+    /// The realistic magnitudes, on.
+    pub fn realistic() -> Self {
         Self {
             perfect: false,
             gain_spread: 0.05,
@@ -357,7 +372,7 @@ mod tests {
 
     #[test]
     fn the_same_seed_draws_the_same_cameras_and_the_eyes_differ() {
-        let settings = CameraImperfections::default();
+        let settings = CameraImperfections::realistic();
         let a = CameraPair::draw(&settings, 7).expect("imperfect");
         let b = CameraPair::draw(&settings, 7).expect("imperfect");
         let c = CameraPair::draw(&settings, 8).expect("imperfect");
@@ -381,7 +396,7 @@ mod tests {
 
     #[test]
     fn the_response_drifts_slowly_within_its_amplitude() {
-        let a = CameraPair::draw(&CameraImperfections::default(), 3).expect("imperfect");
+        let a = CameraPair::draw(&CameraImperfections::realistic(), 3).expect("imperfect");
         let start = a.response(Eye::Left, 0.0);
         let later = a.response(Eye::Left, 15.0);
         assert_ne!(start.gain, later.gain, "it drifts");
@@ -401,12 +416,12 @@ mod tests {
     fn perfect_cameras_are_none_and_keep_the_rig() {
         let perfect = CameraImperfections {
             perfect: true,
-            ..CameraImperfections::default()
+            ..CameraImperfections::realistic()
         };
         assert!(CameraPair::draw(&perfect, 1).is_none());
         let rig = PinholeRig::paper();
         assert_eq!(perfect.true_rig(&rig), rig);
-        let off = CameraImperfections::default().true_rig(&rig);
+        let off = CameraImperfections::realistic().true_rig(&rig);
         assert!((off.baseline_m - rig.baseline_m - 0.0005).abs() < 1e-12);
         assert!((off.focal_px / rig.focal_px - 1.005).abs() < 1e-12);
         assert_eq!((off.cx_px, off.cy_px), (rig.cx_px, rig.cy_px));
@@ -414,7 +429,7 @@ mod tests {
 
     #[test]
     fn the_turn_blur_is_focal_times_rate_times_exposure() {
-        let a = CameraPair::draw(&CameraImperfections::default(), 1).expect("imperfect");
+        let a = CameraPair::draw(&CameraImperfections::realistic(), 1).expect("imperfect");
         let frame = a.frame(0.0, 0, 0.5, 628.0);
         assert!((frame.turn_blur_px - 628.0 * 0.5 * 0.02).abs() < 1e-9);
         assert_eq!(a.frame(0.0, 0, f64::NAN, 628.0).turn_blur_px, 0.0);
@@ -424,7 +439,7 @@ mod tests {
     fn validation_names_the_key() {
         let bad = CameraImperfections {
             noise_sigma_dn: [3.0, 2.0],
-            ..CameraImperfections::default()
+            ..CameraImperfections::realistic()
         };
         let err = bad.validate("cameras").expect_err("low above high");
         assert!(err.to_string().contains("cameras.noise_sigma_dn"), "{err}");
@@ -433,14 +448,14 @@ mod tests {
                 right_roll_deg: 9.0,
                 ..RigError::default()
             },
-            ..CameraImperfections::default()
+            ..CameraImperfections::realistic()
         };
         let err = bad.validate("cameras").expect_err("roll");
         assert!(
             err.to_string().contains("cameras.rig_error.right_roll_deg"),
             "{err}"
         );
-        CameraImperfections::default()
+        CameraImperfections::realistic()
             .validate("cameras")
             .expect("defaults valid");
     }

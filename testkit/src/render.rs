@@ -1187,7 +1187,7 @@ mod tests {
     fn imperfect(seed: u64, noise: f64) -> FrameCameras {
         let settings = crate::camera::CameraImperfections {
             noise_sigma_dn: [noise, noise],
-            ..Default::default()
+            ..crate::camera::CameraImperfections::realistic()
         };
         crate::camera::CameraPair::draw(&settings, seed)
             .expect("imperfect")
@@ -1332,7 +1332,7 @@ mod tests {
             crate::camera::CameraPair::draw(
                 &crate::camera::CameraImperfections {
                     noise_sigma_dn: [2.5, 2.5],
-                    ..Default::default()
+                    ..crate::camera::CameraImperfections::realistic()
                 },
                 5,
             )

@@ -31,9 +31,10 @@ pub fn people_mode_from_env() -> Result<PeopleMode, SceneError> {
     }
 }
 
-/// The environment variable that can turn the imperfect cameras off for
-/// a comparison run whatever the scenario says: `perfect` (or `ideal`);
-/// unset, empty or `scenario`: as the scenario's `[cameras]` says.
+/// The environment variable that can turn the imperfect cameras off
+/// (`perfect` or `ideal`) or on (`realistic` or `imperfect`) for a
+/// comparison run whatever the scenario says; unset, empty or `scenario`:
+/// as the scenario's `[cameras]` says.
 pub const CAMERAS_ENV: &str = "SF_SIM_CAMERAS";
 
 /// The scenario's camera imperfections with [`CAMERAS_ENV`] applied.
@@ -44,6 +45,10 @@ pub fn cameras_from_env(scenario: &CameraImperfections) -> Result<CameraImperfec
             "" | "scenario" => Ok(scenario.clone()),
             "perfect" | "ideal" => Ok(CameraImperfections {
                 perfect: true,
+                ..scenario.clone()
+            }),
+            "realistic" | "imperfect" => Ok(CameraImperfections {
+                perfect: false,
                 ..scenario.clone()
             }),
             other => Err(SceneError::BadCamerasMode(other.to_string())),

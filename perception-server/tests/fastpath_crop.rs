@@ -11,7 +11,6 @@ use std::time::Instant;
 use perception_server::fastpath::{
     epipolar_band, plan_crop, shift_people, CropDetector, FastPathConfig,
 };
-use perception_server::fusion::composite::Placement;
 use perception_server::fusion::{fuse_pair, FusionConfig, View};
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
 use perception_server::pose::{Keypoint, Person};
@@ -20,6 +19,7 @@ use perception_server::server::RobotState;
 use perception_server::track::TrackConfig;
 use sf_shared::geometry::PinholeRig;
 use sf_shared::wire::TrackState;
+use sf_test_kit::stereo::Placement;
 
 use common_scene::{
     crops, decode_pair, default_perception, expected_column_px, pair_frame, person_near,

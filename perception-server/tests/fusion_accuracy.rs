@@ -8,10 +8,10 @@
 
 mod common_scene;
 
-use perception_server::fusion::composite::Placement;
 use perception_server::fusion::refine::refine_right;
 use perception_server::fusion::{fuse_pair, FusionConfig, FusionMethod, View};
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
+use sf_test_kit::stereo::Placement;
 
 use common_scene::{crops, decode_pair, expected_column_px, person_near, render_jpeg, scene};
 

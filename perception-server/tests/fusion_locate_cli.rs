@@ -9,9 +9,9 @@ mod common_scene;
 
 use std::process::Command;
 
-use perception_server::fusion::composite::Placement;
 use perception_server::ident::{self, IdentConfig, PartIndices, PersonChoice};
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
+use sf_test_kit::stereo::Placement;
 
 use common_scene::{crops, decode_pair, render_jpeg, scene};
 

@@ -12,10 +12,10 @@ mod common_scene;
 
 use std::time::Instant;
 
-use perception_server::fusion::composite::{encode_jpeg, Placement};
 use perception_server::server::RobotState;
 use perception_server::track::TrackConfig;
 use sf_shared::wire::{RangeMethod, TrackState};
+use sf_test_kit::stereo::{encode_jpeg, Placement};
 
 use common_scene::{crops, default_perception, pair_frame, render_jpeg, scene, FRAME_NS};
 

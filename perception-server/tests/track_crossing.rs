@@ -13,12 +13,12 @@ mod common_scene;
 use std::time::Instant;
 
 use perception_server::fastpath::{CropDetector, FastPathConfig};
-use perception_server::fusion::composite::Placement;
 use perception_server::pose::pipeline::PoseConfig;
 use perception_server::server::pipeline::PairStrategy;
 use perception_server::server::RobotState;
 use perception_server::track::TrackConfig;
 use sf_shared::wire::TrackState;
+use sf_test_kit::stereo::Placement;
 
 use common_scene::{crops, default_perception, pair_frame, render_jpeg, scene};
 

@@ -31,9 +31,6 @@ use e2e_tests::{
     workspace_root, KillOnDrop, ServerFixture, BACKGROUND,
 };
 use opencv::prelude::*;
-use perception_server::fusion::composite::{
-    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
-};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::geometry::PinholeRig;
@@ -41,6 +38,9 @@ use sf_shared::keys::RobotKeys;
 use sf_shared::publish::StreamPublisher;
 use sf_shared::wire::{
     self, CameraSettings, RobotStatus, StereoFrame, StereoImages, TargetEstimate, Twist2D,
+};
+use sf_test_kit::stereo::{
+    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
 };
 
 const ROBOT: &str = "r-mcap";

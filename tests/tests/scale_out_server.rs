@@ -30,14 +30,14 @@ use std::time::{Duration, Instant};
 
 use e2e_tests::{loopback_endpoint, server_binary, workspace_root, ServerFixture, BACKGROUND};
 use opencv::prelude::*;
-use perception_server::fusion::composite::{
-    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
-};
 use sf_shared::assignment;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
 use sf_shared::wire::{
     self, CameraSettings, StereoFrame, StereoImages, TargetEstimate, TrackState,
+};
+use sf_test_kit::stereo::{
+    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
 };
 use zenoh::sample::SampleKind;
 

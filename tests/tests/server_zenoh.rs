@@ -25,15 +25,15 @@ use e2e_tests::{
     loopback_endpoint, server_binary, wait_for_tokens, workspace_root, ServerFixture, BACKGROUND,
 };
 use opencv::prelude::*;
-use perception_server::fusion::composite::{
-    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
-};
 use sf_shared::config::ZenohSettings;
 use sf_shared::geometry::PinholeRig;
 use sf_shared::keys::RobotKeys;
 use sf_shared::wire::{
     self, CameraSettings, RangeMethod, StereoFrame, StereoImages, TargetEstimate, Telemetry,
     TrackState,
+};
+use sf_test_kit::stereo::{
+    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
 };
 
 /// One simulated robot: its scene and where its target truly is.

@@ -15,7 +15,7 @@
 //!   right view is the left shifted by 30 px (a plane at 1.97 m);
 //! - `scenario`: the beige-coat person of bus.jpg composited over
 //!   building.jpg at exact pinhole geometry at 1-6 m and three bearings
-//!   (`fusion::composite`, the fusion tests' scene).
+//!   (`sf_test_kit::stereo`, the fusion tests' scene).
 //!
 //! Both of our paths are the server's own `Perception::process`, with
 //! `[server] fast_path` off (full) and on (fast): the one per-pair path
@@ -39,7 +39,6 @@ use sf_shared::wire::{self, CameraSettings, StageTimings, StereoFrame, StereoIma
 
 use super::progress::Progress;
 use crate::fastpath::{CropDetector, FastPathConfig};
-use crate::fusion::composite::{encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT};
 use crate::fusion::{FusionConfig, View};
 use crate::ident::{self, IdentConfig, PartIndices, PersonChoice};
 use crate::pose::infer::Provider;
@@ -50,6 +49,7 @@ use crate::server::pipeline::{
     decode_jpeg, FullLook, PairPass, PairStrategy, Perception, RobotState,
 };
 use crate::track::TrackConfig;
+use sf_test_kit::stereo::{encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT};
 
 const OPENCV_SAMPLES: &str = "/usr/share/doc/opencv-doc/examples/data";
 const PHOTO_SHIFT_PX: f64 = 30.0;

@@ -24,7 +24,6 @@
 //! inside the range limits. The module is pure: people and similarities in,
 //! numbers or a typed refusal out.
 
-pub mod composite;
 pub mod refine;
 pub mod skew;
 mod stats;

@@ -1,6 +1,6 @@
 //! Composited stereo scenes for the fusion, tracking and server tests: real
 //! people from the photos setup installs, pasted at exact pinhole geometry
-//! over a real background (see `perception_server::fusion::composite`).
+//! over a real background (see `sf_test_kit::stereo`).
 
 #![allow(dead_code)] // each test binary uses a different subset
 
@@ -8,13 +8,13 @@ use std::path::{Path, PathBuf};
 
 use opencv::core::Mat;
 use opencv::prelude::*;
-use perception_server::fusion::composite::{
-    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
-};
 use perception_server::fusion::View;
 use perception_server::pose::Person;
 use perception_server::server::pipeline::decode_jpeg;
 use sf_shared::geometry::PinholeRig;
+use sf_test_kit::stereo::{
+    encode_jpeg, PersonCrop, Placement, Scene, BUS_BEIGE_COAT, BUS_BLACK_COAT,
+};
 
 /// Camera height of the composited rig, metres (a webcam bracket on a
 /// Pioneer 3-AT).

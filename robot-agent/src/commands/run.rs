@@ -130,7 +130,9 @@ fn open_source(cfg: &AgentConfig) -> anyhow::Result<Option<Box<dyn StereoSource>
     }
 }
 
-async fn shutdown_signal(run_for: Option<Duration>) {
+/// Resolves on Ctrl-C (SIGINT), SIGTERM, or after `run_for`: how a node's
+/// run ends (the simulator's `sf-sim run` uses it too).
+pub async fn shutdown_signal(run_for: Option<Duration>) {
     use tokio::signal::unix::{signal, SignalKind};
     let mut term = signal(SignalKind::terminate()).ok();
     let term_wait = async {

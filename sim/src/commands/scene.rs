@@ -736,7 +736,9 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         session,
         Box::new(handle),
         Some(source),
-        tokio::time::sleep(backstop),
+        // Ctrl-C or SIGTERM ends the run as the backstop does: the robot is
+        // stopped and the recording finished.
+        robot_agent::commands::run::shutdown_signal(Some(backstop)),
         options,
     )
     .await?;

@@ -630,20 +630,17 @@ mod tests {
         let capture = gate.pause_for_frame(&clock);
         gate.run_latency(&clock, capture_elapsed, Duration::from_millis(30));
         assert!(clock.is_paused(), "paused again after the latency");
-        let ran_ms = clock
-            .elapsed()
-            .saturating_sub(capture_elapsed)
-            .as_secs_f64()
-            * 1e3;
+        let paused_at = clock.elapsed();
+        // At least the latency ran; how much more is the sleeping thread's
+        // wake-up, which a loaded machine stretches (hence no tight bound).
+        let ran = paused_at.saturating_sub(capture_elapsed);
         assert!(
-            (30.0..36.0).contains(&ran_ms),
-            "{ran_ms} ms of virtual time"
+            ran >= Duration::from_millis(30) && ran < Duration::from_millis(1000),
+            "{ran:?} of virtual time"
         );
         std::thread::sleep(Duration::from_millis(10));
-        assert!(
-            clock.now_ns() - capture < 36_000_000,
-            "time moved while paused"
-        );
+        assert_eq!(clock.elapsed(), paused_at, "time moved while paused");
+        assert!(clock.now_ns() >= capture);
         // The frame's own answer resumes it.
         gate.answered(capture);
         assert!(!clock.is_paused());

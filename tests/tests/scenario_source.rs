@@ -10,10 +10,9 @@ use opencv::prelude::*;
 use robot_agent::capture::StereoSource;
 use sf_sim::report::build::read_run;
 use sf_sim::scene::truth::RunRecorder;
-use sf_sim::scene::{
-    default_asset_dirs, FixedPose, LockStepGate, Pacing, RobotPose, Scenario, SimStereoSource,
-    World,
-};
+use sf_sim::scene::{FixedPose, LockStepGate, Pacing, Scenario, SimStereoSource, World};
+use sf_test_kit::appearance::default_asset_dirs;
+use sf_test_kit::geometry::RobotPose;
 
 fn world(name: &str) -> Arc<World> {
     let path = workspace_root().join(format!("deploy/scenarios/{name}.toml"));

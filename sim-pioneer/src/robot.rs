@@ -8,8 +8,6 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use rand::{Rng as _, RngCore, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use sf_arcos::command::{num, ClientCommand};
 use sf_arcos::info::{RobotConfigPacket, RobotIdentity};
 use sf_arcos::packet::Decoder;
@@ -319,27 +317,25 @@ pub struct SimSnapshot {
     pub last_stop_at: Option<Duration>,
 }
 
-/// The seeded random stream of fault injection and odometry noise: the
-/// project's one seeded generator, ChaCha8 (the same seed, the same
-/// sequence, on every platform).
+/// A small deterministic PRNG (xorshift64*) for fault injection.
 #[derive(Debug, Clone)]
-struct Rng(ChaCha8Rng);
+struct Rng(u64);
 
 impl Rng {
-    fn seeded(seed: u64) -> Self {
-        Self(ChaCha8Rng::seed_from_u64(seed))
-    }
     fn next_u64(&mut self) -> u64 {
-        self.0.next_u64()
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
     }
     fn chance(&mut self, p: f64) -> bool {
-        p > 0.0 && self.uniform() <= p
+        p > 0.0 && (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64 <= p
     }
     fn nonzero_mask(&mut self) -> u8 {
-        self.0.gen_range(1..=255)
+        (self.next_u64() % 255) as u8 + 1
     }
     fn uniform(&mut self) -> f64 {
-        self.0.gen()
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
     /// Roughly standard normal (sum of 12 uniforms).
     fn gaussian(&mut self) -> f64 {
@@ -400,8 +396,8 @@ impl SimRobot {
     pub fn new(cfg: SimConfig) -> Self {
         let conv = ConvFactors::for_subclass(&cfg.identity.subclass)
             .unwrap_or_else(|| ConvFactors::with_dist(1.0));
-        let rng = Rng::seeded(cfg.seed);
-        let mut odom_rng = Rng::seeded(cfg.odometry.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let rng = Rng(cfg.seed | 1);
+        let mut odom_rng = Rng(cfg.odometry.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
         let drift_sign = if odom_rng.next_u64() & 1 == 0 {
             1.0
         } else {

@@ -376,8 +376,14 @@ mod tests {
         scenario.cameras.perfect = perfect;
         match World::load_with(scenario, &default_asset_dirs(&root), PeopleMode::Cutout) {
             Ok(world) => Some(world),
+            // The project's skip: loud for a developer, a failure in CI.
             Err(err) => {
-                eprintln!("SKIPPED: {err}");
+                let missing = [err.to_string()];
+                sf_shared::test_support::require_inputs(
+                    "world",
+                    &missing,
+                    sf_shared::test_support::SETUP,
+                );
                 None
             }
         }

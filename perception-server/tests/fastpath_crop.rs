@@ -253,3 +253,57 @@ fn tracking_crops_follow_a_walking_target_with_full_frame_looks_between() {
         "{crop_inputs:?}"
     );
 }
+
+/// A target standing near the robot (1.5 and 2 m), where the tracking
+/// crops run at 0.4-0.5 of the full frame's scale and the keypoints lie on
+/// a grid twice as coarse: refinement searches by the pass's scale, so the
+/// tracked range on crops stays within 1.5 % of the truth (a fixed 5 px
+/// search left these 6-11 % off: docs/performance.md).
+#[test]
+fn tracking_crops_range_a_near_target_as_well_as_the_full_frame() {
+    if common_scene::skip("fastpath_crop near range") {
+        return;
+    }
+    let scene = scene();
+    let rig = scene.rig;
+    let (target, _) = crops();
+    for range_m in [1.5, 2.0] {
+        let mut perception = default_perception(rig).with_crops(
+            CropDetector::new(&PoseConfig::default(), FastPathConfig::default()).expect("crops"),
+            PairStrategy::default(),
+        );
+        let mut robot = RobotState::new("r1", None, &TrackConfig::default());
+        let place = Placement::at_bearing(&rig, range_m, 0.03);
+        let frame = |i: u64| pair_frame(i, render_jpeg(&scene, &[(&target, place)]), 0);
+        perception
+            .process(&mut robot, &frame(0), Instant::now())
+            .expect("frame 0");
+        assert!(perception.enrol(&mut robot, None).ok, "{range_m} m");
+        let mut on_crops = 0;
+        for i in 1..=12 {
+            let estimate = perception
+                .process(&mut robot, &frame(i), Instant::now())
+                .expect("frame");
+            if !matches!(robot.last_pass, Some(PairPass::Tracking { .. })) {
+                continue;
+            }
+            on_crops += 1;
+            assert_eq!(
+                estimate.state,
+                TrackState::Tracking,
+                "{range_m} m frame {i}"
+            );
+            assert!(
+                ((estimate.range_m - place.z_m) / place.z_m).abs() < 0.015,
+                "{range_m} m frame {i}: {:.3} m on crops {:?}",
+                estimate.range_m,
+                robot.last_pass
+            );
+        }
+        assert!(
+            on_crops >= 6,
+            "{range_m} m: {on_crops} pairs on crops, {:?}",
+            robot.counters
+        );
+    }
+}

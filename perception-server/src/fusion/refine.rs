@@ -73,6 +73,27 @@ impl Validate for RefineConfig {
     }
 }
 
+impl RefineConfig {
+    /// The search for keypoints found at `network_scale` times the full
+    /// frame's network scale: their grid, and so how far a detected right
+    /// keypoint can be off, grows as `1 / network_scale`, and a window
+    /// that stays narrower than that leaves the peak at its edge (kept as
+    /// detected). Patch sizes are unchanged: they follow the person.
+    pub fn at_network_scale(&self, network_scale: f64) -> Self {
+        let widen = |px: i32, most: i32| {
+            if !(network_scale.is_finite() && network_scale > 0.0) || network_scale >= 1.0 {
+                return px;
+            }
+            ((f64::from(px) / network_scale).ceil() as i32).clamp(px, most)
+        };
+        Self {
+            search_px: widen(self.search_px, 64),
+            search_rows_px: widen(self.search_rows_px, 32),
+            ..self.clone()
+        }
+    }
+}
+
 /// Sub-pixel offset of a peak from three samples around it.
 fn parabola_offset(before: f64, peak: f64, after: f64) -> f64 {
     let curvature = before - 2.0 * peak + after;
@@ -227,6 +248,42 @@ mod tests {
             keypoints,
             score: 1.0,
         }
+    }
+
+    #[test]
+    fn a_smaller_network_scale_widens_the_search_within_the_config_bounds() {
+        let config = RefineConfig::default();
+        assert_eq!(config.at_network_scale(1.0), config);
+        assert_eq!(config.at_network_scale(f64::NAN), config);
+        let half = config.at_network_scale(0.5);
+        assert_eq!(half.search_px, 2 * config.search_px);
+        assert_eq!(half.search_rows_px, 2 * config.search_rows_px);
+        assert_eq!(half.max_half_patch_px, config.max_half_patch_px);
+        let tiny = config.at_network_scale(0.01);
+        assert_eq!((tiny.search_px, tiny.search_rows_px), (64, 32));
+        assert!(tiny.validate("fusion.refine").is_ok());
+    }
+
+    #[test]
+    fn a_keypoint_off_by_a_coarse_grid_step_is_refined_only_with_the_widened_search() {
+        // Detected 9 px off, as a crop at half the full frame's scale can.
+        let left = textured(200, 120, 0.0);
+        let right = textured(200, 120, 12.4);
+        let l = person_at(100.3, 40.6);
+        let r = person_at(100.3 - 12.4 + 9.0, 40.6);
+        let parts = [CocoPart::Neck, CocoPart::RHip];
+        let narrow = RefineConfig::default();
+        let (_, count) = refine_right(&left, &right, &l, &r, &parts, &narrow);
+        assert_eq!(count, 0, "the default window cannot reach a 9 px error");
+        let (refined, count) =
+            refine_right(&left, &right, &l, &r, &parts, &narrow.at_network_scale(0.5));
+        assert_eq!(count, 2);
+        let neck = refined.keypoints[CocoPart::Neck.index()].expect("neck");
+        assert!(
+            (f64::from(neck.x) - (100.3 - 12.4)).abs() < 0.3,
+            "{}",
+            neck.x
+        );
     }
 
     #[test]

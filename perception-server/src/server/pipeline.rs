@@ -767,6 +767,7 @@ impl<D: PoseDetector> Perception<D> {
             (left, right),
             (left_identity, right_identity),
             (skew_ns, velocity_px_per_s),
+            1.0,
             timings,
         ))
     }
@@ -802,11 +803,13 @@ impl<D: PoseDetector> Perception<D> {
                             identify_view(template, right, r.people),
                         );
                         timings.identify_ms += ms_since(start);
+                        let network_scale = self.crop_network_scale(&left_plan);
                         let measured = self.fuse_identified(
                             template,
                             (left, right),
                             identities,
                             skew,
+                            network_scale,
                             timings,
                         );
                         let pass = PairPass::Tracking {
@@ -860,6 +863,7 @@ impl<D: PoseDetector> Perception<D> {
             (left, right),
             (left_identity, right_identity),
             skew,
+            1.0,
             timings,
         );
         Ok((
@@ -869,6 +873,15 @@ impl<D: PoseDetector> Perception<D> {
                 right: right_plan,
             },
         ))
+    }
+
+    /// A crop pass's network scale over the full frame's (rows: the crop's
+    /// input height per image row against the full frame's).
+    fn crop_network_scale(&self, plan: &CropPlan) -> f64 {
+        let full_rows =
+            f64::from(self.pose.full_input_px().1) / f64::from(self.rig.height_px.max(1));
+        let crop_rows = f64::from(plan.input_px.1) / f64::from(plan.rect_px[3].max(1));
+        (crop_rows / full_rows).clamp(0.05, 1.0)
     }
 
     /// The tracking crops for `robot`'s next pair: its target's box in the
@@ -902,16 +915,22 @@ impl<D: PoseDetector> Perception<D> {
 
     /// The common tail of every pass: skew correction of the right view,
     /// association of the identified views, refinement.
+    ///
+    /// `network_scale` is the pass's network scale over the full frame's
+    /// (1 for a full-frame or band pass): keypoints found at a smaller
+    /// scale lie on a coarser grid, so refinement searches wider.
     fn fuse_identified(
         &self,
         template: &Template,
         images: (&Mat, &Mat),
         (left_identity, right_identity): (ViewIdentity, ViewIdentity),
         (skew_ns, velocity_px_per_s): (i64, Option<(f64, f64)>),
+        network_scale: f64,
         timings: &mut StageTimings,
     ) -> Measured {
         let start = sf_shared::monotonic_now();
-        let fusion = fusion_for(template, &self.fusion);
+        let mut fusion = fusion_for(template, &self.fusion);
+        fusion.refine = fusion.refine.at_network_scale(network_scale);
         let corrected = if fusion.skew_correction {
             correct_right_view(
                 &right_identity.people,

@@ -10,9 +10,9 @@
 //!    the test sends each pair after the estimate of the previous one, so
 //!    the server answers every frame it got;
 //! 3. `perception-server replay` (template from the recording) must give
-//!    every served frame a measured range within 2 cm of the served one,
-//!    and the fast path (`--config` with `fast_path = true`) ranges within
-//!    4 % of the truth;
+//!    every served frame a measured range within 2 cm of the served one
+//!    (the default: tracking crops), and both views whole on every pair
+//!    (`--config` with `fast_path = false`) ranges within 4 % of the truth;
 //! 4. `perception-server report` on the replay's output writes a 960x480
 //!    PNG with both series drawn inside the plot area;
 //! 5. a recording cut in half and a non-MCAP file are refused with an error
@@ -343,9 +343,9 @@ async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
         );
     }
 
-    // The fast path offline: the same recording, another method.
-    let fast_config = dir.path().join("fast.toml");
-    std::fs::write(&fast_config, "[server]\nfast_path = true\n").expect("fast config");
+    // Both views whole offline: the same recording, another method.
+    let fast_config = dir.path().join("full-frame.toml");
+    std::fs::write(&fast_config, "[server]\nfast_path = false\n").expect("full-frame config");
     let fast_file = dir.path().join("fast.mcap");
     let fast = json_of(&run_server(&[
         "replay".as_ref(),
@@ -356,7 +356,7 @@ async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
         fast_file.as_os_str(),
         "--json".as_ref(),
     ]));
-    eprintln!("fast-path replay summary: {fast}");
+    eprintln!("full-frame replay summary: {fast}");
     let fast_ranges: Vec<f64> = ranges_on(&fast_file, &format!("follow/{ROBOT}/target/replay"))
         .into_iter()
         .filter_map(|(_, r)| r)
@@ -365,7 +365,7 @@ async fn a_recorded_run_replays_to_the_same_ranges_and_reports_a_plot() {
     for range in &fast_ranges {
         assert!(
             (range - TARGET_Z_M).abs() <= 0.04 * TARGET_Z_M,
-            "fast-path range {range} m, truth {TARGET_Z_M} m"
+            "full-frame range {range} m, truth {TARGET_Z_M} m"
         );
     }
 

@@ -126,17 +126,19 @@ fn frame(robot: &Robot, sequence: u64) -> StereoFrame {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_server_process_answers_two_robots_with_ranges_that_match_their_scenes() {
-    serve_two_robots(false).await;
+    serve_two_robots("").await;
 }
 
-/// The same bounds with `[server] fast_path = true`: the right view runs on
-/// the crop around the left target's epipolar band.
+/// The same bounds with `[server] fast_path = false`: both views whole on
+/// every pair, no crops.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_fast_path_server_answers_with_the_same_range_bounds() {
-    serve_two_robots(true).await;
+async fn the_full_frame_server_answers_with_the_same_range_bounds() {
+    serve_two_robots("fast_path = false\n").await;
 }
 
-async fn serve_two_robots(fast_path: bool) {
+/// `server_lines`: extra `[server]` lines (empty: the defaults, which
+/// track on crops).
+async fn serve_two_robots(server_lines: &str) {
     let Some(server_bin) = server_binary("server_zenoh") else {
         return;
     };
@@ -149,7 +151,7 @@ async fn serve_two_robots(fast_path: bool) {
         dir.path(),
         "server",
         &format!(
-            "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\nfast_path = {fast_path}\npreview_hz = 2.0\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
+            "[server]\nrobots = [\"r-near\", \"r-far\"]\ntemplate_dir = \"templates\"\ntelemetry_period_s = 0.5\n{server_lines}preview_hz = 2.0\n\n[zenoh]\nlisten = [\"{endpoint}\"]\n"
         ),
         &[],
         &[],

@@ -85,13 +85,15 @@ pub struct ServerSection {
     /// Telemetry period, seconds.
     pub telemetry_period_s: f64,
     /// Run the right view on a crop around the left target's epipolar band
-    /// (range limits from `[fusion]`); off by default until measured on
-    /// real robot runs (docs/performance.md).
+    /// (range limits from `[fusion]`). On by default: the full-frame look
+    /// then costs 0.71 of both views whole at the same range error
+    /// (docs/performance.md); `false` runs both views whole on every pair.
     pub fast_path: bool,
     /// With `fast_path`: while the target is tracked, run both views on crops
-    /// around it (a full-frame look at an interval). Off by default: at near
-    /// range (< 2 m) the crops' smaller input loses several percent of range
-    /// accuracy (docs/performance.md).
+    /// around it (a full-frame look at an interval and whenever the track is
+    /// not certain). On by default: 3x fewer milliseconds per pair than both
+    /// views whole, range error 0.15 % against 0.41 % on the bench's pairs
+    /// (docs/performance.md).
     pub tracking_crops: bool,
     /// Annotated previews (`image/jpeg` on `follow/<robot>/preview`) per
     /// second and robot; 0 turns them off (nothing is drawn then).
@@ -119,8 +121,8 @@ impl Default for ServerSection {
             templates: BTreeMap::new(),
             calibration: None,
             telemetry_period_s: 1.0,
-            fast_path: false,
-            tracking_crops: false,
+            fast_path: true,
+            tracking_crops: true,
             preview_hz: 1.0,
             id: None,
             scale_out: true,

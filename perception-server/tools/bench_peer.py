@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """The benchmark's peer: tfpose_reference.py's `bench` mode, unchanged, plus
-this process's peak RSS (one `PEAK_RSS_KB n` line on stderr).
+this process's peak RSS (VmHWM; one `PEAK_RSS_KB n` line on stderr).
 
 `perception-server bench` runs it from the reference venv (docs/pose.md):
 
@@ -19,6 +19,12 @@ if __name__ == "__main__":
     try:
         runpy.run_path(str(TOOL), run_name="__main__")
     finally:
-        # Linux reports ru_maxrss in kilobytes.
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        # VmHWM, not ru_maxrss: Linux keeps ru_maxrss across execve, so a
+        # child of the bench would report the bench's own peak.
+        peak = None
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                peak = int(line.split()[1])
+        if peak is None:
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         print(f"PEAK_RSS_KB {peak}", file=sys.stderr, flush=True)

@@ -601,7 +601,7 @@ impl Iterator for Entries {
 mod tests {
     use super::*;
     use crate::McapWriter;
-    use sf_shared::wire::{AnyMessage, CommandAction, Pose2D, StageTimings, Twist2D};
+    use sf_shared::wire::{AnyMessage, CommandAction, StageTimings, Twist2D};
     use std::io::Cursor;
 
     fn frame(sequence: u64, images: StereoImages) -> StereoFrame {
@@ -686,24 +686,14 @@ mod tests {
             AnyMessage::TargetEstimate(estimate(f64::NAN)),
             AnyMessage::StereoFrame(frame(3, StereoImages::Left(vec![0xFF, 0xD8, 7]))),
             AnyMessage::RobotStatus(RobotStatus {
-                robot_id: "r1".into(),
-                run_id: 1,
                 stamp_ns: 77,
-                pose: Pose2D::default(),
-                velocity: Twist2D::default(),
                 commanded: Twist2D {
                     linear_m_per_s: 0.4,
                     angular_rad_per_s: 0.0,
                 },
                 battery_v: 12.0,
-                stall_left: false,
-                stall_right: false,
-                bumpers: 0,
-                motors_enabled: true,
-                hardware_estop: false,
-                link_up: true,
                 controller: ControllerState::Idle,
-                stop_reason: None,
+                ..sf_shared::test_support::robot_status("r1")
             }),
             AnyMessage::Command(Command {
                 robot_id: "r1".into(),

@@ -11,6 +11,30 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::wire::{ControllerState, Pose2D, RobotStatus, Twist2D};
+
+/// The status of a healthy robot that is following while at rest at the
+/// origin: the one status fixture; tests change fields with `..`.
+pub fn robot_status(robot_id: &str) -> RobotStatus {
+    RobotStatus {
+        robot_id: robot_id.into(),
+        run_id: 1,
+        stamp_ns: 1,
+        pose: Pose2D::default(),
+        velocity: Twist2D::default(),
+        commanded: Twist2D::default(),
+        battery_v: 12.5,
+        stall_left: false,
+        stall_right: false,
+        bumpers: 0,
+        motors_enabled: true,
+        hardware_estop: false,
+        link_up: true,
+        controller: ControllerState::Following,
+        stop_reason: None,
+    }
+}
+
 /// The workspace root (this crate lives in `shared/` directly below it).
 pub fn workspace_root() -> PathBuf {
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));

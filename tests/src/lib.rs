@@ -200,10 +200,105 @@ pub async fn wait_for_tokens(
 /// Plausible messages of every stream kind, for the tap tests that check a
 /// generic tool (zenoh-cli, the REST plugin) reads each one.
 pub mod tap_samples {
+    use sf_shared::keys::RobotKeys;
+    use sf_shared::publish::StreamPublisher;
     use sf_shared::wire::{
-        CameraSettings, ControllerState, Pose2D, RangeMethod, RobotStatus, StageTimings,
-        StereoFrame, StereoImages, TargetEstimate, TrackState, Twist2D,
+        CameraSettings, Command, CommandAction, RangeMethod, RobotStatus, StageTimings,
+        StereoFrame, StereoImages, TargetEstimate, Telemetry, TrackState,
     };
+
+    /// One publisher for each of a robot's five streams that have a JSON
+    /// mirror, so a tap test can put one sample on every stream a round.
+    #[allow(
+        missing_debug_implementations,
+        reason = "zenoh's publishers are not Debug"
+    )]
+    pub struct RobotStreams {
+        robot_id: String,
+        operator: String,
+        stereo: StreamPublisher<StereoFrame>,
+        target: StreamPublisher<TargetEstimate>,
+        status: StreamPublisher<RobotStatus>,
+        cmd: StreamPublisher<Command>,
+        telemetry: StreamPublisher<Telemetry>,
+    }
+
+    impl RobotStreams {
+        /// Declares the streams of `robot_id`; commands carry `operator`.
+        pub async fn declare(
+            session: &zenoh::Session,
+            robot_id: &str,
+            operator: &str,
+        ) -> anyhow::Result<Self> {
+            use anyhow::Context as _;
+            let keys = RobotKeys::new(robot_id).context("robot id")?;
+            let telemetry_key = keys.telemetry("robot-agent").context("telemetry key")?;
+            Ok(Self {
+                robot_id: robot_id.into(),
+                operator: operator.into(),
+                stereo: StreamPublisher::declare(session, &keys.stereo())
+                    .await
+                    .context("stereo stream")?,
+                target: StreamPublisher::declare(session, &keys.target())
+                    .await
+                    .context("target stream")?,
+                status: StreamPublisher::declare(session, &keys.status())
+                    .await
+                    .context("status stream")?,
+                cmd: StreamPublisher::declare(session, &keys.cmd())
+                    .await
+                    .context("cmd stream")?,
+                telemetry: StreamPublisher::declare(session, &telemetry_key)
+                    .await
+                    .context("telemetry stream")?,
+            })
+        }
+
+        /// Puts round `sequence` on every stream: a frame of
+        /// `left_bytes`/`right_bytes`, an estimate, a status, a
+        /// `StartFollowing` command and the agent's telemetry.
+        pub async fn publish_round(
+            &mut self,
+            sequence: u64,
+            left_bytes: usize,
+            right_bytes: usize,
+        ) -> anyhow::Result<()> {
+            use anyhow::Context as _;
+            let robot = self.robot_id.as_str();
+            self.stereo
+                .put(&frame(robot, sequence, left_bytes, right_bytes))
+                .await
+                .context("put frame")?;
+            self.target
+                .put(&estimate(robot, sequence))
+                .await
+                .context("put target")?;
+            self.status
+                .put(&status(robot))
+                .await
+                .context("put status")?;
+            self.cmd
+                .put(&Command {
+                    robot_id: robot.into(),
+                    operator: self.operator.clone(),
+                    issued_ns: sequence,
+                    action: CommandAction::StartFollowing,
+                })
+                .await
+                .context("put cmd")?;
+            self.telemetry
+                .put(&Telemetry {
+                    node: "robot-agent".into(),
+                    robot_id: robot.into(),
+                    stamp_ns: sequence,
+                    counters: [("frames_sent".to_string(), sequence)].into(),
+                    gauges: [("frame_rate_hz".to_string(), 15.0)].into(),
+                })
+                .await
+                .context("put telemetry")?;
+            Ok(())
+        }
+    }
 
     /// A stereo frame whose "JPEGs" are a JPEG start marker followed by
     /// filler, `left_bytes`/`right_bytes` long in all.
@@ -257,24 +352,7 @@ pub mod tap_samples {
         }
     }
 
-    /// A following robot's status.
-    pub fn status(robot_id: &str) -> RobotStatus {
-        RobotStatus {
-            robot_id: robot_id.into(),
-            run_id: 1,
-            stamp_ns: 1,
-            pose: Pose2D::default(),
-            velocity: Twist2D::default(),
-            commanded: Twist2D::default(),
-            battery_v: 12.5,
-            stall_left: false,
-            stall_right: false,
-            bumpers: 0,
-            motors_enabled: true,
-            hardware_estop: false,
-            link_up: true,
-            controller: ControllerState::Following,
-            stop_reason: None,
-        }
-    }
+    /// A following robot's status (the one fixture, shared with the
+    /// recording and report tests).
+    pub use sf_shared::test_support::robot_status as status;
 }

@@ -29,11 +29,6 @@ use std::time::{Duration, Instant};
 use e2e_tests::{tap_samples, KillOnDrop};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
-use sf_shared::keys::RobotKeys;
-use sf_shared::publish::StreamPublisher;
-use sf_shared::wire::{
-    Command as RobotCommand, CommandAction, RobotStatus, StereoFrame, TargetEstimate, Telemetry,
-};
 
 const ROBOT: &str = "rest-r1";
 /// How long the router may take to start and the stream to deliver.
@@ -204,23 +199,9 @@ async fn the_rest_plugins_event_stream_carries_every_mirror_as_json() {
     })
     .await
     .expect("open the publishing session");
-    let keys = RobotKeys::new(ROBOT).expect("robot id");
-    let mut stereo = StreamPublisher::<StereoFrame>::declare(&session, &keys.stereo())
+    let mut streams = tap_samples::RobotStreams::declare(&session, ROBOT, "rest-test")
         .await
-        .expect("stereo stream");
-    let mut target = StreamPublisher::<TargetEstimate>::declare(&session, &keys.target())
-        .await
-        .expect("target stream");
-    let mut status_stream = StreamPublisher::<RobotStatus>::declare(&session, &keys.status())
-        .await
-        .expect("status stream");
-    let mut cmd = StreamPublisher::<RobotCommand>::declare(&session, &keys.cmd())
-        .await
-        .expect("cmd stream");
-    let telemetry_key = keys.telemetry("robot-agent").expect("telemetry key");
-    let mut telemetry = StreamPublisher::<Telemetry>::declare(&session, &telemetry_key)
-        .await
-        .expect("telemetry stream");
+        .expect("declare the robot's streams");
 
     let events = subscribe_sse(&http, "/follow/**");
     match events.recv_timeout(DEADLINE) {
@@ -263,36 +244,10 @@ async fn the_rest_plugins_event_stream_carries_every_mirror_as_json() {
         // The plugin subscribes once the request arrives; keep publishing
         // until every key has come through once.
         sequence += 1;
-        stereo
-            .put(&tap_samples::frame(ROBOT, sequence, 3_000, 2_000))
+        streams
+            .publish_round(sequence, 3_000, 2_000)
             .await
-            .expect("put frame");
-        target
-            .put(&tap_samples::estimate(ROBOT, sequence))
-            .await
-            .expect("put target");
-        status_stream
-            .put(&tap_samples::status(ROBOT))
-            .await
-            .expect("put status");
-        cmd.put(&RobotCommand {
-            robot_id: ROBOT.into(),
-            operator: "rest-test".into(),
-            issued_ns: sequence,
-            action: CommandAction::StartFollowing,
-        })
-        .await
-        .expect("put cmd");
-        telemetry
-            .put(&Telemetry {
-                node: "robot-agent".into(),
-                robot_id: ROBOT.into(),
-                stamp_ns: sequence,
-                counters: [("frames_sent".to_string(), sequence)].into(),
-                gauges: [("frame_rate_hz".to_string(), 15.0)].into(),
-            })
-            .await
-            .expect("put telemetry");
+            .expect("publish a round");
         while let Ok(event) = events.recv_timeout(Duration::from_millis(250)) {
             let Event::Sample(name, sample) = event else {
                 panic!("a second response head: {event:?}")

@@ -28,10 +28,8 @@ use e2e_tests::{tap_samples, workspace_root, KillOnDrop};
 use serde_json::Value;
 use sf_shared::config::ZenohSettings;
 use sf_shared::keys::RobotKeys;
-use sf_shared::publish::{declare_alive, declare_server_alive, StreamPublisher};
-use sf_shared::wire::{
-    Command as RobotCommand, CommandAction, RobotStatus, StereoFrame, TargetEstimate, Telemetry,
-};
+use sf_shared::publish::{declare_alive, declare_server_alive};
+use sf_shared::wire::{Command as RobotCommand, CommandAction};
 
 const ROBOT: &str = "cli-r1";
 /// How long the CLI may take to start and deliver (Python + zenoh start-up).
@@ -90,24 +88,9 @@ async fn zenoh_cli_json_decoder_reads_every_stream_through_its_json_mirror() {
     let session = sf_shared::session::open(&ZenohSettings::listening(&endpoint))
         .await
         .expect("open the publishing session");
-    let keys = RobotKeys::new(ROBOT).expect("robot id");
-
-    let mut stereo = StreamPublisher::<StereoFrame>::declare(&session, &keys.stereo())
+    let mut streams = tap_samples::RobotStreams::declare(&session, ROBOT, "cli-test")
         .await
-        .expect("stereo stream");
-    let mut target = StreamPublisher::<TargetEstimate>::declare(&session, &keys.target())
-        .await
-        .expect("target stream");
-    let mut status_stream = StreamPublisher::<RobotStatus>::declare(&session, &keys.status())
-        .await
-        .expect("status stream");
-    let mut cmd = StreamPublisher::<RobotCommand>::declare(&session, &keys.cmd())
-        .await
-        .expect("cmd stream");
-    let telemetry_key = keys.telemetry("robot-agent").expect("telemetry key");
-    let mut telemetry = StreamPublisher::<Telemetry>::declare(&session, &telemetry_key)
-        .await
-        .expect("telemetry stream");
+        .expect("declare the robot's streams");
 
     let mut tap = spawn_cli(
         &cli,
@@ -146,36 +129,10 @@ async fn zenoh_cli_json_decoder_reads_every_stream_through_its_json_mirror() {
         // The CLI subscribes a moment after it starts; keep publishing until
         // every mirror has been printed once.
         sequence += 1;
-        stereo
-            .put(&tap_samples::frame(ROBOT, sequence, 30_000, 28_000))
+        streams
+            .publish_round(sequence, 30_000, 28_000)
             .await
-            .expect("put frame");
-        target
-            .put(&tap_samples::estimate(ROBOT, sequence))
-            .await
-            .expect("put target");
-        status_stream
-            .put(&tap_samples::status(ROBOT))
-            .await
-            .expect("put status");
-        cmd.put(&RobotCommand {
-            robot_id: ROBOT.into(),
-            operator: "cli-test".into(),
-            issued_ns: sequence,
-            action: CommandAction::StartFollowing,
-        })
-        .await
-        .expect("put cmd");
-        telemetry
-            .put(&Telemetry {
-                node: "robot-agent".into(),
-                robot_id: ROBOT.into(),
-                stamp_ns: sequence,
-                counters: [("frames_sent".to_string(), sequence)].into(),
-                gauges: [("frame_rate_hz".to_string(), 15.0)].into(),
-            })
-            .await
-            .expect("put telemetry");
+            .expect("publish a round");
         while let Ok(line) = stdout.recv_timeout(Duration::from_millis(250)) {
             let (key, json) = line
                 .split_once(' ')

@@ -256,9 +256,7 @@ pub fn write_outputs(dir: &Path, log: &RunLog) -> Result<Report, ReportError> {
 mod tests {
     use super::*;
     use crate::report::tests::synthetic_log;
-    use sf_shared::wire::{
-        ControllerState, Pose2D, RobotStatus, StageTimings, TargetEstimate, Twist2D,
-    };
+    use sf_shared::wire::{ControllerState, RobotStatus, StageTimings, TargetEstimate, Twist2D};
 
     const SCENARIO: &str = r#"
 name = "synthetic"
@@ -295,24 +293,14 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
 
     fn status(stamp_ns: u64, speed: f64) -> RobotStatus {
         RobotStatus {
-            robot_id: "r".into(),
-            run_id: 1,
             stamp_ns,
-            pose: Pose2D::default(),
-            velocity: Twist2D::default(),
             commanded: Twist2D {
                 linear_m_per_s: speed,
                 angular_rad_per_s: 0.0,
             },
             battery_v: 13.0,
-            stall_left: false,
-            stall_right: false,
-            bumpers: 0,
-            motors_enabled: true,
-            hardware_estop: false,
-            link_up: true,
             controller: ControllerState::Idle,
-            stop_reason: None,
+            ..sf_shared::test_support::robot_status("r")
         }
     }
 

@@ -62,9 +62,13 @@ async fn main() -> anyhow::Result<()> {
     let good = wire::encode(&frame);
     let keys = RobotKeys::new(&args.robot)?;
     let session = sf_shared::session::open(&ZenohSettings::connecting(&args.connect)).await?;
+    // Block, not the stream's usual Drop: the five payloads leave in one
+    // burst and each must arrive (a loaded machine's queue otherwise drops
+    // the tail of the burst, and the test sees only the first ones).
     let publisher = session
         .declare_publisher(keys.stereo())
         .encoding(MessageKind::StereoFrame.encoding().as_str())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     for kind in &args.garbage {

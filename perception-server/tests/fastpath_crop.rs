@@ -26,6 +26,9 @@ use common_scene::{
     render_jpeg, scene,
 };
 
+/// When the tests' templates are made (any fixed time).
+const ENROLLED_UNIX_NS: u64 = 1_765_915_200_000_000_000;
+
 const FULL_INPUT: (u32, u32) = (432, 368);
 
 #[test]
@@ -225,7 +228,7 @@ fn tracking_crops_follow_a_walking_target_with_full_frame_looks_between() {
     perception
         .process(&mut robot, &frame(0), Instant::now())
         .expect("frame 0");
-    assert!(perception.enrol(&mut robot, None).ok);
+    assert!(perception.enrol(&mut robot, None, ENROLLED_UNIX_NS).ok);
     let mut crop_inputs = Vec::new();
     for i in 1..=20 {
         let estimate = perception
@@ -278,7 +281,10 @@ fn tracking_crops_range_a_near_target_as_well_as_the_full_frame() {
         perception
             .process(&mut robot, &frame(0), Instant::now())
             .expect("frame 0");
-        assert!(perception.enrol(&mut robot, None).ok, "{range_m} m");
+        assert!(
+            perception.enrol(&mut robot, None, ENROLLED_UNIX_NS).ok,
+            "{range_m} m"
+        );
         let mut on_crops = 0;
         for i in 1..=12 {
             let estimate = perception

@@ -15,6 +15,9 @@ use sf_test_kit::stereo::Placement;
 
 use common_scene::{crops, decode_pair, render_jpeg, scene};
 
+/// When the tests' templates are made (any fixed time).
+const ENROLLED_UNIX_NS: u64 = 1_765_915_200_000_000_000;
+
 #[test]
 fn locate_prints_the_targets_range_and_bearing_as_json() {
     if common_scene::skip("fusion_locate_cli") {
@@ -38,6 +41,7 @@ fn locate_prints_the_targets_range_and_bearing_as_json() {
         PersonChoice::LargestCentral,
         &IdentConfig::default(),
         "fusion_locate_cli",
+        ENROLLED_UNIX_NS,
     )
     .expect("enrol");
     let template = dir.path().join("target.json");
@@ -123,6 +127,7 @@ fn locate_says_not_found_when_the_target_is_absent() {
         PersonChoice::LargestCentral,
         &IdentConfig::default(),
         "fusion_locate_cli",
+        ENROLLED_UNIX_NS,
     )
     .expect("enrol");
     let template = dir.path().join("target.json");

@@ -19,6 +19,9 @@ use sf_test_kit::stereo::{encode_jpeg, Placement};
 
 use common_scene::{crops, default_perception, pair_frame, render_jpeg, scene, FRAME_NS};
 
+/// When the tests' templates are made (any fixed time).
+const ENROLLED_UNIX_NS: u64 = 1_765_915_200_000_000_000;
+
 const SKEW_NS: u64 = 40_000_000;
 const SPEED_M_PER_S: f64 = 1.0;
 
@@ -38,7 +41,7 @@ fn a_known_skew_is_corrected_for_a_walking_target() {
     perception
         .process(&mut told, &still, Instant::now())
         .expect("frame 0");
-    let reply = perception.enrol(&mut told, None);
+    let reply = perception.enrol(&mut told, None, ENROLLED_UNIX_NS);
     assert!(reply.ok, "{reply:?}");
     let template = told.template.clone().expect("template");
     let mut hidden = RobotState::new("r1", None, &TrackConfig::default());

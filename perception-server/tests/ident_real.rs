@@ -19,6 +19,9 @@ use perception_server::ident::{
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
 use perception_server::pose::Person;
 
+/// When the tests' templates are made (any fixed time).
+const ENROLLED_UNIX_NS: u64 = 1_765_915_200_000_000_000;
+
 struct Scene {
     image: Mat,
     people: Vec<Person>,
@@ -62,6 +65,7 @@ fn templates(scene: &Scene, config: &IdentConfig) -> Vec<(usize, Template)> {
                 PersonChoice::Index(i),
                 config,
                 "test",
+                ENROLLED_UNIX_NS,
             )
             .ok()
             .map(|e| (i, e.template))
@@ -157,6 +161,7 @@ fn the_target_survives_gamma_gain_and_colour_casts_where_the_paper_fails() {
                     PersonChoice::Index(*target),
                     &IdentConfig::paper(),
                     "test",
+                    ENROLLED_UNIX_NS,
                 ) {
                     let paper_decision = identify(&paper.template, &paper_people).expect("paper");
                     if paper_decision.best != Some(*target) {
@@ -202,6 +207,7 @@ fn a_grey_image_has_no_colour_information() {
         PersonChoice::LargestCentral,
         &config,
         "basketball1.png",
+        ENROLLED_UNIX_NS,
     )
     .expect_err("no template from a grey image");
     assert!(
@@ -219,6 +225,7 @@ fn a_grey_image_has_no_colour_information() {
         PersonChoice::LargestCentral,
         &config,
         "bus.jpg",
+        ENROLLED_UNIX_NS,
     )
     .expect("bus template")
     .template;

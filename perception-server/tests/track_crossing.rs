@@ -22,6 +22,9 @@ use sf_test_kit::stereo::Placement;
 
 use common_scene::{crops, default_perception, pair_frame, render_jpeg, scene};
 
+/// When the tests' templates are made (any fixed time).
+const ENROLLED_UNIX_NS: u64 = 1_765_915_200_000_000_000;
+
 #[test]
 fn a_look_alike_crossing_in_front_is_coasted_through_and_the_track_returns_to_the_target() {
     crossing(false);
@@ -62,7 +65,7 @@ fn crossing(with_crops: bool) -> Option<RobotState> {
         .process(&mut robot, &first, Instant::now())
         .expect("frame 0");
     assert_eq!(estimate.state, TrackState::NoTemplate);
-    let reply = perception.enrol(&mut robot, None);
+    let reply = perception.enrol(&mut robot, None, ENROLLED_UNIX_NS);
     assert!(reply.ok, "{reply:?}");
 
     // 5 frames alone, 17 with the crosser walking right to left at 1.5 m

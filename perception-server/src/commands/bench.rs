@@ -311,6 +311,7 @@ fn robot_for(pose: &mut PosePipeline, pair: &Pair) -> Result<RobotState> {
         PersonChoice::Index(index),
         &IdentConfig::default(),
         &pair.name,
+        sf_shared::unix_time_ns(),
     )
     .with_context(|| format!("{}: enrolment", pair.name))?;
     let mut robot = RobotState::new("bench", None, &TrackConfig::default());

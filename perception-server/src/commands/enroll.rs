@@ -77,6 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         choice,
         &config,
         &args.image,
+        sf_shared::unix_time_ns(),
     )
     .with_context(|| {
         format!(

@@ -97,9 +97,17 @@ pub struct Enrolment {
 }
 
 impl Template {
-    /// A new template from a descriptor made with `config`.
-    pub fn new(descriptor: Descriptor, config: IdentConfig, source: TemplateSource) -> Self {
-        let created_unix_s = sf_shared::unix_time_ns() / 1_000_000_000;
+    /// A new template from a descriptor made with `config`, made at
+    /// `created_unix_ns` (the caller's clock: the wall for a command-line
+    /// enrolment, the request's time in the server, the recorded time in a
+    /// replay, so that a replay writes the same template).
+    pub fn new(
+        descriptor: Descriptor,
+        config: IdentConfig,
+        source: TemplateSource,
+        created_unix_ns: u64,
+    ) -> Self {
+        let created_unix_s = created_unix_ns / 1_000_000_000;
         Self {
             format: TEMPLATE_FORMAT.to_string(),
             version: TEMPLATE_VERSION,
@@ -322,7 +330,8 @@ pub fn choose_person(
 /// (`choice`) and makes the template. `origin` says where the frame came
 /// from (a file name, or robot, camera and frame number for live enrolment).
 /// The person chosen by index must be describable: its error says why not
-/// (e.g. [`IdentError::NoColourInformation`]).
+/// (e.g. [`IdentError::NoColourInformation`]). The template is stamped
+/// `created_unix_ns` (see [`Template::new`]).
 pub fn enroll(
     image_bgr: &Mat,
     people: &[Person],
@@ -330,6 +339,7 @@ pub fn enroll(
     choice: PersonChoice,
     config: &IdentConfig,
     origin: &str,
+    created_unix_ns: u64,
 ) -> Result<Enrolment, IdentError> {
     let frame = FrameColour::new(image_bgr, config)?;
     let (person_index, descriptor) = match choice {
@@ -375,7 +385,7 @@ pub fn enroll(
         ],
     };
     Ok(Enrolment {
-        template: Template::new(descriptor, config.clone(), source),
+        template: Template::new(descriptor, config.clone(), source, created_unix_ns),
         person_index,
     })
 }
@@ -408,6 +418,9 @@ mod tests {
     use crate::ident::config::{DescriptorKind, Normalisation};
     use crate::ident::decision::decide;
     use crate::pose::Keypoint;
+
+    /// 2025-12-16T20:01:01Z, with nanoseconds the stamp drops.
+    const CREATED_UNIX_NS: u64 = 1_765_915_261_250_000_000;
 
     fn spec() -> DescriptorSpec {
         DescriptorSpec::of(&IdentConfig::default())
@@ -445,8 +458,25 @@ mod tests {
     }
 
     #[test]
+    fn a_template_is_stamped_with_the_time_it_is_given() {
+        let template = Template::new(
+            descriptor(3),
+            IdentConfig::default(),
+            source(),
+            CREATED_UNIX_NS,
+        );
+        assert_eq!(template.created_unix_s, 1_765_915_261);
+        assert_eq!(template.created_utc, "2025-12-16T20:01:01Z");
+    }
+
+    #[test]
     fn json_round_trips_and_checks_format_and_version() {
-        let template = Template::new(descriptor(3), IdentConfig::default(), source());
+        let template = Template::new(
+            descriptor(3),
+            IdentConfig::default(),
+            source(),
+            CREATED_UNIX_NS,
+        );
         let text = template.to_json();
         let back = Template::from_json(&text, Path::new("t.json")).expect("round trip");
         assert_eq!(back, template);
@@ -466,11 +496,21 @@ mod tests {
 
     #[test]
     fn a_histogram_that_does_not_fit_the_config_is_rejected() {
-        let mut template = Template::new(descriptor(3), IdentConfig::default(), source());
+        let mut template = Template::new(
+            descriptor(3),
+            IdentConfig::default(),
+            source(),
+            CREATED_UNIX_NS,
+        );
         template.current.upper.pop();
         let err = Template::from_json(&template.to_json(), Path::new("t.json")).expect_err("short");
         assert!(err.to_string().contains("histograms must have"), "{err}");
-        let mut template = Template::new(descriptor(3), IdentConfig::default(), source());
+        let mut template = Template::new(
+            descriptor(3),
+            IdentConfig::default(),
+            source(),
+            CREATED_UNIX_NS,
+        );
         template.config.descriptor = DescriptorKind::Hue;
         let err = Template::from_json(&template.to_json(), Path::new("t.json")).expect_err("spec");
         assert!(err.to_string().contains("spec does not match"), "{err}");
@@ -480,7 +520,12 @@ mod tests {
     fn save_and_load_a_file() {
         let dir = tempfile::tempdir().expect("dir");
         let path = dir.path().join("t.json");
-        let template = Template::new(descriptor(5), IdentConfig::default(), source());
+        let template = Template::new(
+            descriptor(5),
+            IdentConfig::default(),
+            source(),
+            CREATED_UNIX_NS,
+        );
         template.save(&path).expect("save");
         assert_eq!(Template::load(&path).expect("load"), template);
         let missing = Template::load(&dir.path().join("none.json")).expect_err("missing");
@@ -493,7 +538,7 @@ mod tests {
             normalisation: Normalisation::None,
             ..IdentConfig::default()
         };
-        let mut template = Template::new(descriptor(3), config, source());
+        let mut template = Template::new(descriptor(3), config, source(), CREATED_UNIX_NS);
         let mut seen = descriptor(3);
         seen.upper[3] = 0.9;
         seen.upper[4] = 0.1;
@@ -525,7 +570,7 @@ mod tests {
             adaptation_rate: 1.0,
             ..IdentConfig::default()
         };
-        let mut template = Template::new(descriptor(3), config, source());
+        let mut template = Template::new(descriptor(3), config, source(), CREATED_UNIX_NS);
         // A confident decision (as if the scores said so) on a different colour.
         let decision = decide(&[Some(0.95)], 0.6, 0.08);
         assert!(!template

@@ -306,9 +306,12 @@ pub fn replay<W: Write + Seek>(
             }
             Decoded::Command(command) => {
                 let robot = replayer.robot(&command.robot_id);
+                // The template is stamped with the recorded command's time,
+                // so two replays make the same template.
+                let issued_ns = command.issued_ns;
                 let reply = match command.action {
                     CommandAction::EnrollTarget { person_index } => {
-                        Some(perception.enrol(&mut robot.state, person_index))
+                        Some(perception.enrol(&mut robot.state, person_index, issued_ns))
                     }
                     // The live server held the frames it published people
                     // for; replay holds every processed one (a superset).
@@ -321,6 +324,7 @@ pub fn replay<W: Write + Seek>(
                         run_id,
                         frame_sequence,
                         person_index,
+                        issued_ns,
                     )),
                     _ => None,
                 };

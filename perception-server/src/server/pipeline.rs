@@ -1025,14 +1025,21 @@ impl<D: PoseDetector> Perception<D> {
     }
 
     /// Takes the robot's template from its last frame: the person with
-    /// `person_index`, else the largest, most central one.
-    pub fn enrol(&mut self, robot: &mut RobotState, person_index: Option<u32>) -> EnrolReply {
+    /// `person_index`, else the largest, most central one. The template is
+    /// stamped `now_unix_ns` (the caller's clock: the request's time live,
+    /// the recorded time in a replay).
+    pub fn enrol(
+        &mut self,
+        robot: &mut RobotState,
+        person_index: Option<u32>,
+        now_unix_ns: u64,
+    ) -> EnrolReply {
         let Some((sequence, image)) = robot.last_left.take() else {
             let mut reply = enrol_refusal(robot);
             reply.error = Some("no frame received from this robot yet".into());
             return reply;
         };
-        let reply = self.enrol_from(robot, sequence, &image, person_index);
+        let reply = self.enrol_from(robot, sequence, &image, person_index, now_unix_ns);
         robot.last_left = Some((sequence, image));
         reply
     }
@@ -1047,6 +1054,7 @@ impl<D: PoseDetector> Perception<D> {
         run_id: u64,
         frame_sequence: u64,
         person_index: Option<u32>,
+        now_unix_ns: u64,
     ) -> EnrolReply {
         let Some(shown) = robot.shown.get(run_id, frame_sequence).cloned() else {
             robot.count("enrol_frame_not_held");
@@ -1060,7 +1068,7 @@ impl<D: PoseDetector> Perception<D> {
             ));
             return reply;
         };
-        self.enrol_from_shown(robot, &shown, person_index)
+        self.enrol_from_shown(robot, &shown, person_index, now_unix_ns)
     }
 
     /// Takes the robot's template from the newest frame its people were
@@ -1069,10 +1077,11 @@ impl<D: PoseDetector> Perception<D> {
         &mut self,
         robot: &mut RobotState,
         person_index: Option<u32>,
+        now_unix_ns: u64,
     ) -> EnrolReply {
         match robot.shown.latest().cloned() {
-            Some(shown) => self.enrol_from_shown(robot, &shown, person_index),
-            None => self.enrol(robot, person_index),
+            Some(shown) => self.enrol_from_shown(robot, &shown, person_index, now_unix_ns),
+            None => self.enrol(robot, person_index, now_unix_ns),
         }
     }
 
@@ -1081,9 +1090,10 @@ impl<D: PoseDetector> Perception<D> {
         robot: &mut RobotState,
         shown: &super::people::ShownFrame,
         person_index: Option<u32>,
+        now_unix_ns: u64,
     ) -> EnrolReply {
         match decode_jpeg(&shown.left_jpeg, View::Left, shown.sequence) {
-            Ok(image) => self.enrol_from(robot, shown.sequence, &image, person_index),
+            Ok(image) => self.enrol_from(robot, shown.sequence, &image, person_index, now_unix_ns),
             Err(err) => {
                 let mut reply = enrol_refusal(robot);
                 reply.frame_sequence = Some(shown.sequence);
@@ -1101,6 +1111,7 @@ impl<D: PoseDetector> Perception<D> {
         sequence: u64,
         image: &Mat,
         person_index: Option<u32>,
+        now_unix_ns: u64,
     ) -> EnrolReply {
         let mut reply = enrol_refusal(robot);
         reply.frame_sequence = Some(sequence);
@@ -1123,6 +1134,7 @@ impl<D: PoseDetector> Perception<D> {
             choice,
             &self.ident,
             &origin,
+            now_unix_ns,
         ) {
             Ok(enrolment) => enrolment,
             Err(err) => {

@@ -20,7 +20,7 @@ use super::pipeline::{
     decode_jpeg, FullLook, PairPass, PairStrategy, Perception, RightView, RobotState,
 };
 use crate::fastpath::FastPathConfig;
-use crate::fusion::synthetic::StandingPerson;
+use crate::fusion::synthetic::{Detected, StandingPerson};
 use crate::fusion::View;
 use crate::ident::{self, DescriptorKind, PartIndices, PersonChoice};
 use crate::pose::Person;
@@ -28,6 +28,8 @@ use crate::preview::encode_jpeg;
 use crate::track::TrackConfig;
 
 const FRAME_NS: u64 = 100_000_000;
+/// When the tests' templates are made (any fixed time).
+const ENROLLED_UNIX_NS: u64 = 1_765_915_200_000_000_000;
 const RED: [f64; 3] = [40.0, 40.0, 200.0];
 const BLUE: [f64; 3] = [200.0, 60.0, 30.0];
 const GREEN: [f64; 3] = [40.0, 170.0, 40.0];
@@ -218,6 +220,7 @@ fn enrolled_with(
         PersonChoice::Index(index),
         &config.ident,
         "pipeline test",
+        ENROLLED_UNIX_NS,
     )
     .expect("enrol");
     let mut robot = RobotState::new("r1", None, &config.track);
@@ -507,7 +510,7 @@ fn enrolment_takes_the_named_frame_and_refuses_one_no_longer_held() {
     assert_eq!(robot.last_left.as_ref().map(|(s, _)| *s), Some(2));
 
     // Named frame 1: the red template, though frame 2 is the latest.
-    let reply = perception.enrol_in_frame(&mut robot, 1, 1, Some(0));
+    let reply = perception.enrol_in_frame(&mut robot, 1, 1, Some(0), ENROLLED_UNIX_NS);
     assert!(reply.ok, "{reply:?}");
     assert_eq!(reply.frame_sequence, Some(1));
     let [r, g, b] = template_rgb(&robot);
@@ -518,13 +521,13 @@ fn enrolment_takes_the_named_frame_and_refuses_one_no_longer_held() {
     );
 
     // `EnrollTarget` (no frame named) keeps taking the newest: blue.
-    let reply = perception.enrol_latest_shown(&mut robot, Some(0));
+    let reply = perception.enrol_latest_shown(&mut robot, Some(0), ENROLLED_UNIX_NS);
     assert_eq!(reply.frame_sequence, Some(2));
     let [r, g, b] = template_rgb(&robot);
     assert!(b > 150 && r < 120, "blue expected, got {:?}", [r, g, b]);
 
     // Another run's frame 1 is not this one.
-    let reply = perception.enrol_in_frame(&mut robot, 2, 1, Some(0));
+    let reply = perception.enrol_in_frame(&mut robot, 2, 1, Some(0), ENROLLED_UNIX_NS);
     assert!(!reply.ok);
 
     // SHOWN_FRAMES newer frames later, frame 1 is gone: refused, counted,
@@ -540,14 +543,14 @@ fn enrolment_takes_the_named_frame_and_refuses_one_no_longer_held() {
     }
     assert_eq!(robot.shown.len(), SHOWN_FRAMES);
     let before = template_rgb(&robot);
-    let reply = perception.enrol_in_frame(&mut robot, 1, 1, Some(0));
+    let reply = perception.enrol_in_frame(&mut robot, 1, 1, Some(0), ENROLLED_UNIX_NS);
     assert!(!reply.ok);
     let error = reply.error.unwrap_or_default();
     assert!(error.contains("no longer held"), "{error}");
     assert_eq!(count(&robot, "enrol_frame_not_held"), 2);
     assert_eq!(template_rgb(&robot), before);
     // The oldest still held is enrolled from.
-    let reply = perception.enrol_in_frame(&mut robot, 1, 3, Some(0));
+    let reply = perception.enrol_in_frame(&mut robot, 1, 3, Some(0), ENROLLED_UNIX_NS);
     assert!(reply.ok, "{reply:?}");
 }
 

@@ -714,17 +714,23 @@ impl Worker {
                 // Enrol from a frame whose people were published (the named
                 // one, else the newest), so the index means the person the
                 // console numbered.
-                Some(served) => match request.frame {
-                    Some((run_id, sequence)) => self.perception.enrol_in_frame(
-                        &mut served.state,
-                        run_id,
-                        sequence,
-                        request.person_index,
-                    ),
-                    None => self
-                        .perception
-                        .enrol_latest_shown(&mut served.state, request.person_index),
-                },
+                Some(served) => {
+                    let now_unix_ns = sf_shared::unix_time_ns();
+                    match request.frame {
+                        Some((run_id, sequence)) => self.perception.enrol_in_frame(
+                            &mut served.state,
+                            run_id,
+                            sequence,
+                            request.person_index,
+                            now_unix_ns,
+                        ),
+                        None => self.perception.enrol_latest_shown(
+                            &mut served.state,
+                            request.person_index,
+                            now_unix_ns,
+                        ),
+                    }
+                }
                 None => refused(&request.robot, "robot not served"),
             },
         };

@@ -18,6 +18,7 @@ pub mod camera;
 pub mod geometry;
 pub mod mask;
 pub mod render;
+pub mod skeleton;
 pub mod stereo;
 
 use std::path::PathBuf;

@@ -27,6 +27,7 @@
 pub mod refine;
 pub mod skew;
 mod stats;
+#[cfg(test)]
 pub mod synthetic;
 
 use serde::{Deserialize, Serialize};

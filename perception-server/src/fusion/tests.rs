@@ -1,4 +1,4 @@
-use super::synthetic::{displaced, without, StandingPerson};
+use super::synthetic::{displaced, without, Detected, StandingPerson};
 use super::*;
 
 fn rig() -> PinholeRig {

@@ -366,6 +366,8 @@ pub struct SimRobot {
     drift_rad_per_m: f64,
     /// The random walk's own stream (the fault stream stays as it was).
     odom_rng: Rng,
+    /// Distance driven since the random walk's last draw, metres.
+    walk_travel_m: f64,
     sonar_scene: Option<SonarScene>,
     v_mm_s: f64,
     w_deg_s: f64,
@@ -390,6 +392,12 @@ pub struct SimRobot {
 const LOG_LEN: usize = 512;
 /// Physics sub-step.
 const STEP: Duration = Duration::from_millis(5);
+/// The odometry's heading walk takes one draw per this much distance
+/// driven, not one per physics step: the serve loop cuts the same drive into
+/// different steps on every run (it wakes on serial bytes and on a
+/// wall-paced tick), and only draws tied to distance give the same walk,
+/// so the same run, for the same seed.
+const WALK_CELL_M: f64 = 0.05;
 
 impl SimRobot {
     /// A robot in the wait state, at the world origin.
@@ -421,6 +429,7 @@ impl SimRobot {
             odom: Pose2D::default(),
             drift_rad_per_m,
             odom_rng,
+            walk_travel_m: 0.0,
             sonar_scene: None,
             v_mm_s: 0.0,
             w_deg_s: 0.0,
@@ -850,11 +859,15 @@ impl SimRobot {
         );
         let driven_m = v.abs() * dt;
         let noise = self.cfg.odometry.heading_noise_deg_per_sqrt_m;
-        let walk_rad = if noise > 0.0 && driven_m > 0.0 {
-            noise.to_radians() * driven_m.sqrt() * self.odom_rng.gaussian()
-        } else {
-            0.0
-        };
+        let mut walk_rad = 0.0;
+        if noise > 0.0 {
+            self.walk_travel_m += driven_m;
+            // At most a few cells a step: a step drives millimetres.
+            while self.walk_travel_m >= WALK_CELL_M {
+                self.walk_travel_m -= WALK_CELL_M;
+                walk_rad += noise.to_radians() * WALK_CELL_M.sqrt() * self.odom_rng.gaussian();
+            }
+        }
         let odom_w = w + (self.drift_rad_per_m * driven_m + walk_rad) / dt;
         advance(&mut self.odom, v, odom_w, dt);
         self.snap.peak_speed_mm_per_s = self.snap.peak_speed_mm_per_s.max(self.v_mm_s.abs());
@@ -1378,6 +1391,37 @@ mod tests {
                 .iter()
                 .any(|&th| th.signum() != a.odom_pose.theta_rad.signum()),
             "{others:?}"
+        );
+    }
+
+    #[test]
+    fn the_odometry_walk_does_not_depend_on_how_time_is_cut_into_steps() {
+        // The same drive, advanced on the 5 ms grid, or with extra wake-ups
+        // in between (as serial bytes cause in the serve loop): the heading
+        // walk is drawn per distance, so the odometry ends the same.
+        let run = |extra_wakeups: bool| {
+            let (mut robot, mut t) = enabled(SimConfig {
+                odometry: OdometryErrors::pioneer_3at(5),
+                ..SimConfig::default()
+            });
+            robot.receive(t, &Command::Vel(500).to_frame());
+            for step in 0..2_000u32 {
+                if extra_wakeups && step % 7 == 3 {
+                    robot.advance(t + Duration::from_micros(1_700));
+                }
+                t += STEP;
+                robot.advance(t);
+                robot.take_output();
+            }
+            robot.snapshot()
+        };
+        let (grid, cut) = (run(false), run(true));
+        assert!(grid.odom_pose.theta_rad != 0.0);
+        assert!(
+            (grid.odom_pose.theta_rad - cut.odom_pose.theta_rad).abs() < 1e-9,
+            "{} vs {} rad",
+            grid.odom_pose.theta_rad,
+            cut.odom_pose.theta_rad
         );
     }
 

@@ -21,6 +21,7 @@ use sf_shared::config::{check_range, key_path, ConfigError, Validate};
 use sf_shared::geometry::PinholeRig;
 
 use crate::geometry::Eye;
+use crate::lens::RadialDistortion;
 
 /// The scenario's `[cameras]` table: how imperfect the two cameras are.
 /// Every key is optional; a file without the table gets these defaults.
@@ -58,6 +59,13 @@ pub struct CameraImperfections {
     pub exposure_s: f64,
     /// The rendering rig against the configured one.
     pub rig_error: RigError,
+    /// Radial lens distortion `k1` of both eyes (OpenCV's model; a wide
+    /// webcam lens is barrel-shaped, `k1` about -0.1 to -0.3). 0 with `k2`
+    /// 0: pinhole lenses. Off even in [`Self::realistic`]: the server
+    /// undoes it only with a calibration file (`[server] calibration`).
+    pub lens_k1: f64,
+    /// Radial lens distortion `k2` of both eyes.
+    pub lens_k2: f64,
 }
 
 /// Whether a scenario without `perfect` in its `[cameras]` table (or
@@ -87,6 +95,8 @@ impl CameraImperfections {
             drift_fraction: 0.5,
             exposure_s: 0.02,
             rig_error: RigError::default(),
+            lens_k1: 0.0,
+            lens_k2: 0.0,
         }
     }
 }
@@ -135,6 +145,8 @@ impl Validate for CameraImperfections {
         check_pair(prefix, "drift_period_s", self.drift_period_s, 1.0, 1e5)?;
         check_range(prefix, "drift_fraction", self.drift_fraction, 0.0, 1.0)?;
         check_range(prefix, "exposure_s", self.exposure_s, 0.0, 0.2)?;
+        check_range(prefix, "lens_k1", self.lens_k1, -1.0, 1.0)?;
+        check_range(prefix, "lens_k2", self.lens_k2, -1.0, 1.0)?;
         let at = key_path(prefix, "rig_error");
         let e = &self.rig_error;
         check_range(&at, "baseline_mm", e.baseline_mm, -20.0, 20.0)?;
@@ -316,6 +328,10 @@ impl CameraPair {
             right_vertical_px: self.settings.rig_error.right_vertical_px,
             right_roll_rad: self.settings.rig_error.right_roll_deg.to_radians(),
             motion_blur: self.settings.exposure_s > 0.0,
+            lens: RadialDistortion {
+                k1: self.settings.lens_k1,
+                k2: self.settings.lens_k2,
+            },
         }
     }
 }
@@ -354,6 +370,8 @@ pub struct FrameCameras {
     /// People are smeared along their image motion over the exposure (the
     /// motion each [`crate::render::PlacedPerson`] carries).
     pub motion_blur: bool,
+    /// Both eyes' lens.
+    pub lens: RadialDistortion,
 }
 
 impl FrameCameras {

@@ -16,6 +16,7 @@
 pub mod appearance;
 pub mod camera;
 pub mod geometry;
+pub mod lens;
 pub mod mask;
 pub mod render;
 pub mod skeleton;

@@ -450,6 +450,7 @@ pub fn render_eye(
             cameras.right_roll_rad,
         )?;
     }
+    crate::lens::distort_image(&mut frame, rig, cameras.lens)?;
     let own = cameras.eye(eye);
     apply_response(&mut frame, view.lighting, &own.response)?;
     if own.response.noise_sigma > 0.0 {

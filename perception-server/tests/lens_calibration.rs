@@ -4,11 +4,14 @@
 //! the pinhole rig alone and once with a calibration file that carries the
 //! lens. Off the optical axis the uncorrected range is several per cent
 //! long (the lens shrinks the disparity); with the calibration it is back
-//! within the fusion's bounds. Needs `bash deploy/setup.sh`.
+//! within the fusion's bounds. The calibration is made the way a user makes
+//! it: `calibrate` on chessboard pairs seen through the same lens (drawn by
+//! the test kit), and it is checked against the lens it should find. Needs
+//! `bash deploy/setup.sh`.
 
 mod common_scene;
 
-use perception_server::calib::{Intrinsics, StereoCalibration};
+use perception_server::calib::{calibrate, Board, Intrinsics, StereoCalibration};
 use perception_server::fusion::FusionConfig;
 use perception_server::ident::IdentConfig;
 use perception_server::pose::pipeline::{PoseConfig, PosePipeline};
@@ -17,6 +20,8 @@ use perception_server::track::TrackConfig;
 use sf_shared::geometry::PinholeRig;
 use sf_shared::monotonic_now;
 use sf_shared::wire::TrackState;
+use sf_test_kit::chessboard::{render_chessboard, BoardPose, Chessboard};
+use sf_test_kit::geometry::Eye;
 use sf_test_kit::lens::{distort_image, RadialDistortion};
 use sf_test_kit::stereo::{encode_jpeg, Placement};
 
@@ -31,9 +36,8 @@ const WEBCAM_LENS: RadialDistortion = RadialDistortion {
     k2: 0.08,
 };
 
-/// What `perception-server calibrate` would write for an ideal rig with
-/// this lens on both cameras: OpenCV's camera matrices address pixel
-/// centres, hence the half pixel.
+/// The exact calibration of an ideal rig with this lens on both cameras:
+/// OpenCV's camera matrices address pixel centres, hence the half pixel.
 fn calibration_of(rig: &PinholeRig, lens: RadialDistortion) -> StereoCalibration {
     let intrinsics = Intrinsics {
         camera_matrix: [
@@ -52,6 +56,79 @@ fn calibration_of(rig: &PinholeRig, lens: RadialDistortion) -> StereoCalibration
         translation_m: [-rig.baseline_m, 0.0, 0.0],
         rms_px: 0.0,
     }
+}
+
+/// Chessboard pairs through `lens`, written as PNGs into `dir`, and what
+/// `perception-server calibrate` makes of them.
+fn calibrated_through(
+    rig: &PinholeRig,
+    lens: RadialDistortion,
+    dir: &std::path::Path,
+) -> StereoCalibration {
+    let board = Chessboard {
+        columns: 9,
+        rows: 6,
+        square_m: 0.035,
+    };
+    let mut pairs = Vec::new();
+    // Poses that fill the corners of the image, where the lens bends most,
+    // tilted both ways (a calibration needs views from several angles).
+    for (index, (x, y, z)) in [
+        (-0.12, -0.08, 0.75),
+        (0.12, -0.08, 0.75),
+        (-0.12, 0.08, 0.75),
+        (0.12, 0.08, 0.75),
+        (0.0, 0.0, 0.9),
+        (-0.2, 0.0, 1.0),
+        (0.2, 0.0, 1.0),
+        (0.0, -0.12, 0.95),
+        (0.0, 0.12, 0.95),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let tilt = 0.35 * if index % 2 == 0 { 1.0 } else { -1.0 };
+        let pose = BoardPose {
+            centre_m: [x + rig.baseline_m / 2.0, y, z],
+            yaw_rad: tilt * if index % 3 == 0 { 1.0 } else { -0.5 },
+            pitch_rad: tilt * if index % 4 < 2 { 0.6 } else { -0.6 },
+        };
+        let mut files = Vec::new();
+        for eye in [Eye::Left, Eye::Right] {
+            let mut image = render_chessboard(rig, eye, board, pose).expect("chessboard");
+            distort_image(&mut image, rig, lens).expect("distort");
+            let path = dir.join(format!("{index:02}-{eye:?}.png"));
+            assert!(opencv::imgcodecs::imwrite(
+                path.to_str().expect("utf-8 path"),
+                &image,
+                &opencv::core::Vector::new()
+            )
+            .expect("imwrite"));
+            files.push(path);
+        }
+        pairs.push((files[0].clone(), files[1].clone()));
+    }
+    let (calibration, report) = calibrate(
+        &pairs,
+        Board {
+            columns: board.columns as i32,
+            rows: board.rows as i32,
+            square_m: board.square_m,
+        },
+    )
+    .expect("calibrate");
+    println!(
+        "calibrate: {} of {} pairs used, rms {:.3} px, baseline {:.4} m, left k1 {:.4} k2 {:.4}, focal {:.1} px",
+        report.pairs_used,
+        report.pairs_total,
+        report.rms_px,
+        report.baseline_m,
+        calibration.left.distortion[0],
+        calibration.left.distortion[1],
+        calibration.left.camera_matrix[0][0]
+    );
+    assert!(report.pairs_used >= 7, "{report:?}");
+    calibration
 }
 
 /// Mean relative range error of the tracked estimates over a few frames of
@@ -114,20 +191,38 @@ fn a_calibration_with_the_lens_undoes_its_range_error_off_the_axis() {
         return;
     }
     let rig = scene().rig;
-    let calibration = calibration_of(&rig, WEBCAM_LENS);
+    let dir = tempfile::tempdir().expect("temp dir");
+    let measured = calibrated_through(&rig, WEBCAM_LENS, dir.path());
+    let exact = calibration_of(&rig, WEBCAM_LENS);
+    // The chessboards found the lens and the rig.
+    let found = &measured.left.distortion;
+    assert!((found[0] - WEBCAM_LENS.k1).abs() < 0.03, "k1 {found:?}");
+    assert!(
+        (measured.baseline() - rig.baseline_m).abs() < 0.002,
+        "baseline {}",
+        measured.baseline()
+    );
     for (range_m, bearing_rad) in [(2.5, 0.28), (3.0, -0.25)] {
         let place = Placement::at_bearing(&rig, range_m, bearing_rad);
         let pinhole = range_error(rig, place, RadialDistortion::NONE, None);
         let uncorrected = range_error(rig, place, WEBCAM_LENS, None);
-        let corrected = range_error(rig, place, WEBCAM_LENS, Some(&calibration));
+        let with_exact = range_error(rig, place, WEBCAM_LENS, Some(&exact));
+        let corrected = range_error(rig, place, WEBCAM_LENS, Some(&measured));
         println!(
             "lens k1 {} k2 {}, {range_m} m at {bearing_rad} rad: range error \
-             pinhole {:+.2} %, lens uncorrected {:+.2} %, lens with calibration {:+.2} %",
+             pinhole {:+.2} %, lens uncorrected {:+.2} %, lens with the exact calibration {:+.2} %, \
+             with the chessboard calibration {:+.2} %",
             WEBCAM_LENS.k1,
             WEBCAM_LENS.k2,
             pinhole * 100.0,
             uncorrected * 100.0,
+            with_exact * 100.0,
             corrected * 100.0
+        );
+        assert!(
+            with_exact.abs() < 0.015,
+            "{range_m} m: with the exact calibration {:+.2} %",
+            with_exact * 100.0
         );
         assert!(
             uncorrected > 0.03,
@@ -136,7 +231,7 @@ fn a_calibration_with_the_lens_undoes_its_range_error_off_the_axis() {
         );
         assert!(
             corrected.abs() < 0.015,
-            "{range_m} m: with the calibration {:+.2} %",
+            "{range_m} m: with the chessboard calibration {:+.2} %",
             corrected * 100.0
         );
     }

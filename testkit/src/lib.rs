@@ -15,6 +15,7 @@
 
 pub mod appearance;
 pub mod camera;
+pub mod chessboard;
 pub mod geometry;
 pub mod lens;
 pub mod mask;

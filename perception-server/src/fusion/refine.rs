@@ -56,10 +56,21 @@ impl Default for RefineConfig {
     }
 }
 
+/// The widest column search a config may ask for, pixels.
+const MAX_SEARCH_PX: i32 = 64;
+/// The widest row search a config may ask for, pixels.
+const MAX_SEARCH_ROWS_PX: i32 = 32;
+
 impl Validate for RefineConfig {
     fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
-        check_range(prefix, "search_px", self.search_px, 1, 64)?;
-        check_range(prefix, "search_rows_px", self.search_rows_px, 0, 32)?;
+        check_range(prefix, "search_px", self.search_px, 1, MAX_SEARCH_PX)?;
+        check_range(
+            prefix,
+            "search_rows_px",
+            self.search_rows_px,
+            0,
+            MAX_SEARCH_ROWS_PX,
+        )?;
         check_range(prefix, "patch_fraction", self.patch_fraction, 0.005, 1.0)?;
         check_range(prefix, "min_half_patch_px", self.min_half_patch_px, 1, 64)?;
         check_range(
@@ -87,8 +98,8 @@ impl RefineConfig {
             ((f64::from(px) / network_scale).ceil() as i32).clamp(px, most)
         };
         Self {
-            search_px: widen(self.search_px, 64),
-            search_rows_px: widen(self.search_rows_px, 32),
+            search_px: widen(self.search_px, MAX_SEARCH_PX),
+            search_rows_px: widen(self.search_rows_px, MAX_SEARCH_ROWS_PX),
             ..self.clone()
         }
     }

@@ -165,7 +165,7 @@ fn the_crop_finds_the_same_person_as_the_full_frame() {
         )
         .expect("right target, full frame");
         let plan = crops.plan(&rig, l.bbox().expect("box")).expect("plan");
-        let crop_det = crops.detect(&right, &plan).expect("crop detect");
+        let crop_det = crops.detect(&mut pose, &right, &plan).expect("crop detect");
         assert_eq!((crop_det.width, crop_det.height), (640, 480));
         let cropped = person_near(
             &crop_det.people,

@@ -54,7 +54,7 @@ fn crossing(with_crops: bool) -> Option<RobotState> {
     let mut perception = default_perception(rig);
     if with_crops {
         let crops = CropDetector::new(&PoseConfig::default(), FastPathConfig::default())
-            .expect("crop sessions");
+            .expect("crop planner");
         perception = perception.with_crops(crops, PairStrategy::default());
     }
     let target_at = Placement::at_bearing(&rig, 3.0, 0.04);

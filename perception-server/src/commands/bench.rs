@@ -991,9 +991,9 @@ pub fn run(args: Args) -> Result<()> {
     println!();
     println!("| node | peak RSS (MiB) |");
     println!("|---|---|");
-    let crop_sizes = perception.crop_session_sizes();
+    let crop_sizes = perception.crop_input_sizes();
     println!(
-        "| perception (this process: full-frame session + {} crop sessions {:?}) | {} |",
+        "| perception (this process: one session, full frames and {} crop input sizes {:?}) | {} |",
         crop_sizes.len(),
         crop_sizes,
         ours_rss

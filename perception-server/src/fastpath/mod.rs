@@ -15,8 +15,8 @@
 //! scale per axis as the full frame (the people look exactly as they would
 //! in a full-frame run), with the input size rounded up to a multiple of
 //! [`FastPathConfig::size_step_px`] and the crop widened to fill it, so only
-//! a few input sizes ever occur; one ONNX Runtime session per input size is
-//! kept (the model's spatial dimensions are dynamic). Keypoints are shifted
+//! a few input sizes ever occur; they all run in the full frame's ONNX
+//! Runtime session (the model's spatial dimensions are dynamic). Keypoints are shifted
 //! back to right-image pixels. When the target is not identified in the
 //! left view, or the band would cover most of the frame anyway, the right
 //! view runs at full frame ([`FastOutcome::FullFrame`]).
@@ -27,7 +27,7 @@
 //! tracked range (a near person is big, so a smaller network input still
 //! shows them as large as a far one at full-frame scale).
 //!
-//! This module is geometry and the crop sessions only; which views run how
+//! This module is geometry and running crops only; which views run how
 //! on a given pair is decided by `server::pipeline` (one per-pair path,
 //! `Perception::process`), which calls into here and never the reverse.
 
@@ -58,8 +58,6 @@ pub struct FastPathConfig {
     /// A crop covering more than this fraction of the frame runs as the
     /// full frame instead.
     pub max_area_fraction: f64,
-    /// Sessions kept (one per input size), least recently used dropped.
-    pub max_sessions: usize,
     /// Tracking crops: a person's height assumed to turn the tracked range
     /// into their image height, metres.
     pub person_height_m: f64,
@@ -89,7 +87,6 @@ impl Default for FastPathConfig {
             column_margin_fraction: 0.15,
             size_step_px: 32,
             max_area_fraction: 0.8,
-            max_sessions: 24,
             person_height_m: 1.7,
             person_input_px: 180.0,
             min_scale: 0.3,
@@ -327,18 +324,26 @@ pub fn shift_people(people: &mut [Person], dx_px: f32, dy_px: f32) {
     }
 }
 
-/// Pose pipelines for crops, one per network input size.
+/// Most distinct crop input sizes remembered for reports.
+const MAX_INPUT_SIZES_KEPT: usize = 64;
+
+/// Crops through the one pose pipeline: plans them and runs them at their
+/// input size. The pipeline's session serves every size (the model's
+/// spatial dimensions are dynamic), so crops add no sessions: one session
+/// per size made the server's memory grow with every new size it met
+/// (about 140 MiB in a 75 s soak) and stalled a frame on each new one.
 #[derive(Debug)]
 pub struct CropDetector {
-    base: PoseConfig,
     config: FastPathConfig,
     full_input_px: (u32, u32),
-    /// Most recently used last.
-    sessions: Vec<((u32, u32), PosePipeline)>,
+    /// Distinct input sizes run so far, first seen first.
+    input_sizes: Vec<(u32, u32)>,
 }
 
 impl CropDetector {
-    /// Checks the settings; sessions are made on first use of each size.
+    /// Checks the settings; `base` is the pose configuration of the
+    /// pipeline the crops will run through (its input size is the full
+    /// frame's).
     pub fn new(base: &PoseConfig, config: FastPathConfig) -> Result<Self, FastPathError> {
         let bad = |name, value, why| Err(FastPathError::Config { name, value, why });
         if !(config.min_range_m > 0.0 && config.min_range_m < config.max_range_m) {
@@ -363,13 +368,9 @@ impl CropDetector {
         }
         let description = base.model.description();
         Ok(Self {
-            base: base.clone(),
+            config,
             full_input_px: (description.input_width_px, description.input_height_px),
-            config: FastPathConfig {
-                max_sessions: config.max_sessions.max(1),
-                ..config
-            },
-            sessions: Vec::new(),
+            input_sizes: Vec::new(),
         })
     }
 
@@ -383,9 +384,9 @@ impl CropDetector {
         self.full_input_px
     }
 
-    /// Input sizes with a live session.
-    pub fn session_sizes(&self) -> Vec<(u32, u32)> {
-        self.sessions.iter().map(|(size, _)| *size).collect()
+    /// Distinct crop input sizes run so far (the first 64).
+    pub fn input_sizes(&self) -> &[(u32, u32)] {
+        &self.input_sizes
     }
 
     /// The crop for a target at `left_bbox_px` (see [`plan_crop`]).
@@ -411,29 +412,34 @@ impl CropDetector {
         )
     }
 
-    fn pipeline(&mut self, input_px: (u32, u32)) -> Result<&mut PosePipeline, FastPathError> {
-        if let Some(i) = self.sessions.iter().position(|(size, _)| *size == input_px) {
-            let entry = self.sessions.remove(i);
-            self.sessions.push(entry);
-        } else {
-            let mut config = self.base.clone();
-            config.model.input_width_px = Some(input_px.0);
-            config.model.input_height_px = Some(input_px.1);
-            let pipeline = PosePipeline::new(&config)?;
-            if self.sessions.len() >= self.config.max_sessions {
-                self.sessions.remove(0);
-            }
-            self.sessions.push((input_px, pipeline));
+    /// Runs `run` on `pipeline` at `input_px`, and puts the pipeline back
+    /// at the full frame's input whatever happened (so whole-frame calls
+    /// never see a crop's size).
+    fn at_input<T>(
+        &mut self,
+        pipeline: &mut PosePipeline,
+        input_px: (u32, u32),
+        run: impl FnOnce(&mut PosePipeline) -> Result<T, PoseError>,
+    ) -> Result<T, FastPathError> {
+        pipeline.set_input_size(input_px)?;
+        if !self.input_sizes.contains(&input_px) && self.input_sizes.len() < MAX_INPUT_SIZES_KEPT {
+            self.input_sizes.push(input_px);
         }
-        let last = self.sessions.len() - 1; // never empty here: one was found or pushed
-        Ok(&mut self.sessions[last].1)
+        let result = run(pipeline);
+        pipeline.set_input_size(self.full_input_px)?;
+        Ok(result?)
     }
 
-    /// People in the crop `plan` of `image`, keypoints in `image` pixels.
-    pub fn detect(&mut self, image: &Mat, plan: &CropPlan) -> Result<Detection, FastPathError> {
+    /// People in the crop `plan` of `image` through `pipeline`, keypoints
+    /// in `image` pixels.
+    pub fn detect(
+        &mut self,
+        pipeline: &mut PosePipeline,
+        image: &Mat,
+        plan: &CropPlan,
+    ) -> Result<Detection, FastPathError> {
         let roi = crop_of(image, plan)?;
-        let pipeline = self.pipeline(plan.input_px)?;
-        let mut detection = pipeline.detect(&roi)?;
+        let mut detection = self.at_input(pipeline, plan.input_px, |p| p.detect(&roi))?;
         to_image(&mut detection, image, plan);
         Ok(detection)
     }
@@ -443,6 +449,7 @@ impl CropDetector {
     /// image's pixels.
     pub fn detect_pair(
         &mut self,
+        pipeline: &mut PosePipeline,
         (left, left_plan): (&Mat, &CropPlan),
         (right, right_plan): (&Mat, &CropPlan),
     ) -> Result<(Detection, Detection), FastPathError> {
@@ -456,8 +463,9 @@ impl CropDetector {
             });
         }
         let (left_roi, right_roi) = (crop_of(left, left_plan)?, crop_of(right, right_plan)?);
-        let pipeline = self.pipeline(left_plan.input_px)?;
-        let (mut l, mut r) = pipeline.detect_pair(&left_roi, &right_roi)?;
+        let (mut l, mut r) = self.at_input(pipeline, left_plan.input_px, |p| {
+            p.detect_pair(&left_roi, &right_roi)
+        })?;
         to_image(&mut l, left, left_plan);
         to_image(&mut r, right, right_plan);
         Ok((l, r))

@@ -273,6 +273,8 @@ pub struct PoseNet {
     output_name: String,
     /// `Some(n)` when the model's batch dimension is fixed.
     fixed_batch: Option<usize>,
+    /// The session's declared input and output (to check a new input size).
+    io: (Vec<TensorInfo>, Vec<TensorInfo>),
     input: Vec<f32>,
     resized: Vec<Mat>,
     output: Vec<f32>,
@@ -363,6 +365,7 @@ impl PoseNet {
             output_name: outputs[output_index].name.clone(),
             description,
             fixed_batch,
+            io: (inputs, outputs),
             input: Vec::new(),
             resized: Vec::new(),
             output: Vec::new(),
@@ -429,6 +432,43 @@ impl PoseNet {
             self.description.input_width_px as usize,
             self.description.input_height_px as usize,
         )
+    }
+
+    /// Sets the network input size of the next runs. A model with dynamic
+    /// spatial dimensions runs every size in this one session (ONNX
+    /// Runtime reuses its arena across shapes), so crops of many sizes
+    /// cost no extra sessions and their memory; a model with fixed ones
+    /// refuses any size but its own. Sides must be positive multiples of
+    /// the model's stride.
+    pub fn set_input_size(&mut self, (width_px, height_px): (u32, u32)) -> Result<(), InferError> {
+        let current = &self.description;
+        if (current.input_width_px, current.input_height_px) == (width_px, height_px) {
+            return Ok(());
+        }
+        let stride = current.stride_px.max(1);
+        if width_px == 0
+            || height_px == 0
+            || !width_px.is_multiple_of(stride)
+            || !height_px.is_multiple_of(stride)
+        {
+            return Err(InferError::BadImage {
+                index: 0,
+                reason: format!(
+                    "network input {width_px}x{height_px} is not a positive multiple of the stride {stride} px"
+                ),
+            });
+        }
+        let mut wanted = current.clone();
+        wanted.input_width_px = width_px;
+        wanted.input_height_px = height_px;
+        wanted
+            .check_io(&self.io.0, &self.io.1)
+            .map_err(|details| InferError::ModelMismatch {
+                path: self.model_path.clone(),
+                details,
+            })?;
+        self.description = wanted;
+        Ok(())
     }
 
     /// Maps people decoded from image `index` from network-input pixels to

@@ -99,6 +99,12 @@ impl PosePipeline {
         &self.net
     }
 
+    /// Sets the network input size of the next calls (see
+    /// [`PoseNet::set_input_size`]).
+    pub fn set_input_size(&mut self, input_px: (u32, u32)) -> Result<(), PoseError> {
+        Ok(self.net.set_input_size(input_px)?)
+    }
+
     /// People in one 8-bit BGR image.
     pub fn detect(&mut self, image: &Mat) -> Result<Detection, PoseError> {
         let mut detections = self.detect_batch(&[image])?;

@@ -4,7 +4,7 @@
 //! in a whole view, in both views as one batch, or in crops of them (the
 //! epipolar band, the tracking crops); it never sees how they are found.
 //! [`OnnxPose`] is the product's implementation (the ONNX Runtime
-//! pipeline for whole frames, one session per crop input size).
+//! pipeline; whole frames and crops of every size run in its one session).
 //! [`ScriptedDetector`] answers from detections given beforehand for each
 //! image (recorded, or synthetic people at known positions), with no model,
 //! so the per-pair logic has deterministic tests that run anywhere.
@@ -50,14 +50,14 @@ pub trait PoseDetector: Send + std::fmt::Debug {
         right: (&Mat, &CropPlan),
     ) -> Result<(Detection, Detection), FastPathError>;
 
-    /// Crop input sizes with a live network session (none by default).
-    fn crop_session_sizes(&self) -> Vec<(u32, u32)> {
+    /// Distinct crop input sizes run so far (none by default).
+    fn crop_input_sizes(&self) -> Vec<(u32, u32)> {
         Vec::new()
     }
 }
 
-/// The ONNX Runtime implementation: the full-frame pipeline, and crop
-/// sessions when the fast path is on.
+/// The ONNX Runtime implementation: one pipeline (one session) for whole
+/// frames, and for crops when the fast path is on.
 #[derive(Debug)]
 pub struct OnnxPose {
     full: PosePipeline,
@@ -70,7 +70,7 @@ impl OnnxPose {
         Self { full, crops: None }
     }
 
-    /// With crop sessions.
+    /// With crops.
     pub fn with_crops(mut self, crops: CropDetector) -> Self {
         self.crops = Some(crops);
         self
@@ -81,11 +81,17 @@ impl OnnxPose {
         &mut self.full
     }
 
-    fn crops(&mut self, plan: &CropPlan) -> Result<&mut CropDetector, FastPathError> {
-        self.crops.as_mut().ok_or(FastPathError::Crop {
-            rect: plan.rect_px,
-            reason: "no crop sessions (fast path off)".into(),
-        })
+    fn crops(
+        &mut self,
+        plan: &CropPlan,
+    ) -> Result<(&mut CropDetector, &mut PosePipeline), FastPathError> {
+        match self.crops.as_mut() {
+            Some(crops) => Ok((crops, &mut self.full)),
+            None => Err(FastPathError::Crop {
+                rect: plan.rect_px,
+                reason: "no crop planner (fast path off)".into(),
+            }),
+        }
     }
 }
 
@@ -112,7 +118,8 @@ impl PoseDetector for OnnxPose {
     }
 
     fn detect_crop(&mut self, image: &Mat, plan: &CropPlan) -> Result<Detection, FastPathError> {
-        self.crops(plan)?.detect(image, plan)
+        let (crops, pipeline) = self.crops(plan)?;
+        crops.detect(pipeline, image, plan)
     }
 
     fn detect_crop_pair(
@@ -120,13 +127,14 @@ impl PoseDetector for OnnxPose {
         left: (&Mat, &CropPlan),
         right: (&Mat, &CropPlan),
     ) -> Result<(Detection, Detection), FastPathError> {
-        self.crops(left.1)?.detect_pair(left, right)
+        let (crops, pipeline) = self.crops(left.1)?;
+        crops.detect_pair(pipeline, left, right)
     }
 
-    fn crop_session_sizes(&self) -> Vec<(u32, u32)> {
+    fn crop_input_sizes(&self) -> Vec<(u32, u32)> {
         self.crops
             .as_ref()
-            .map(CropDetector::session_sizes)
+            .map(|crops| crops.input_sizes().to_vec())
             .unwrap_or_default()
     }
 }

@@ -513,7 +513,7 @@ pub struct Perception<D: PoseDetector = OnnxPose> {
 
 impl Perception<OnnxPose> {
     /// The ONNX Runtime pipeline, both views at full frame on every pair
-    /// (no crop sessions).
+    /// (no crops).
     pub fn new(
         pose: PosePipeline,
         rig: PinholeRig,
@@ -524,7 +524,7 @@ impl Perception<OnnxPose> {
         Self::with_detector(OnnxPose::new(pose), rig, rectification, fusion, ident)
     }
 
-    /// With crop sessions and the strategy that uses them.
+    /// With crops and the strategy that uses them.
     pub fn with_crops(mut self, crops: CropDetector, strategy: PairStrategy) -> Self {
         let config = crops.config().clone();
         self.pose = self.pose.with_crops(crops);
@@ -598,9 +598,9 @@ impl<D: PoseDetector> Perception<D> {
         self.pose.layout()
     }
 
-    /// Input sizes with a live crop session.
-    pub fn crop_session_sizes(&self) -> Vec<(u32, u32)> {
-        self.pose.crop_session_sizes()
+    /// Distinct crop input sizes run so far.
+    pub fn crop_input_sizes(&self) -> Vec<(u32, u32)> {
+        self.pose.crop_input_sizes()
     }
 
     /// The right-view crop for a target at `left_bbox_px` in the left view.
@@ -819,7 +819,7 @@ impl<D: PoseDetector> Perception<D> {
                         return Ok((measured, pass));
                     }
                     Some(Err(FastPathError::Pose(err))) => return Err(FrameError::Pose(err)),
-                    // A crop OpenCV refuses, or no sessions: look at all of it.
+                    // A crop OpenCV refuses, or no crops: look at all of it.
                     Some(Err(_)) | None => FullLook::NoCrop,
                 }
             }
@@ -886,8 +886,8 @@ impl<D: PoseDetector> Perception<D> {
 
     /// The tracking crops for `robot`'s next pair: its target's box in the
     /// last left view moved by the target's image velocity to this
-    /// capture, at the last estimate's range. `None` without crop
-    /// sessions, a box or a usable plan.
+    /// capture, at the last estimate's range. `None` without crops,
+    /// a box or a usable plan.
     fn tracking_plan(
         &self,
         robot: &RobotState,

@@ -1050,6 +1050,16 @@ impl FollowController {
             return measured;
         };
         let now = self.extrapolate(latest_ns, latest_pose, now_ns);
+        if let Some((x_odom, y_odom)) = self.coasting_point(e, now_ns) {
+            let (x, y) = now.inverse_transform_point(x_odom, y_odom);
+            return TargetView {
+                range_m: x.hypot(y),
+                bearing_rad: y.atan2(x),
+                compensated: true,
+                predicted: true,
+                ..measured
+            };
+        }
         let (mut x_odom, mut y_odom) = then.transform_point(x_capture, y_capture);
         let mut predicted = false;
         // With pursuit the motion filter's velocity (it sees a stop within a
@@ -1081,6 +1091,33 @@ impl FollowController {
             compensated: true,
             predicted,
             ..measured
+        }
+    }
+
+    /// Where to steer on a coasting estimate, in the odometry frame: the
+    /// last real fix of the person moved on by their own filtered velocity
+    /// for at most `max_prediction_s`, then held. The server's coasted
+    /// position is a prediction in the robot frame that knows nothing of
+    /// the robot's own turning: steering on it turned the cameras away from
+    /// a person who had stepped out of view close in front, the prediction
+    /// drifted with the turn, and the robot turned on (`close-stop`: 0.4 to
+    /// 0.8 rad, the target lost for good). The odometry-frame point does not
+    /// move when the robot does. `None` (steer on the server's prediction)
+    /// for a measurement, or with no fix in the filter.
+    fn coasting_point(&self, e: &TargetEstimate, now_ns: u64) -> Option<(f64, f64)> {
+        let coasting = e.state == TrackState::Coasting || e.range_method == RangeMethod::Predicted;
+        if !coasting {
+            return None;
+        }
+        let last_fix_ns = self.pursuit.last_fix_ns()?;
+        let horizon_ns = (self.cfg.max_prediction_s.max(0.0) * NS_PER_S) as u64;
+        let at_ns = now_ns.min(last_fix_ns.saturating_add(horizon_ns));
+        let m = self.pursuit.motion_at(at_ns)?;
+        let velocity_known = self.cfg.predict_target_motion && m.fixes >= TRACK_MIN_SAMPLES;
+        if velocity_known {
+            Some((m.x_m, m.y_m))
+        } else {
+            self.pursuit.motion_at(last_fix_ns).map(|m| (m.x_m, m.y_m))
         }
     }
 

@@ -949,3 +949,43 @@ fn a_released_hardware_e_stop_needs_a_new_start() {
         .expect("valid");
     assert_eq!(c.step(t).state, ControllerState::Following);
 }
+
+#[test]
+fn a_coasting_estimate_steers_on_the_odometry_frame_not_on_the_servers_drift() {
+    let mut c = engaged(FollowConfig::default());
+    // Five fixes of a person standing 1.2 m straight ahead.
+    let mut now = T0;
+    for i in 0..5 {
+        now = T0 + i * 200 * MS;
+        c.on_feedback(&feedback(now, Pose2D::default()));
+        c.on_estimate(estimate(i, now, 1.2, 0.0), now)
+            .expect("valid");
+        c.step(now);
+    }
+    // The person steps out of view close in front; meanwhile the robot has
+    // turned 0.3 rad to the right. The server's tracker, blind to the
+    // turn, coasts the person on to the right of its last fixes.
+    let capture = now + 200 * MS;
+    let t = capture + 150 * MS;
+    c.on_feedback(&feedback(
+        t,
+        Pose2D {
+            x_m: 0.0,
+            y_m: 0.0,
+            theta_rad: -0.3,
+        },
+    ));
+    let mut drifted = coasting(5, capture, 1.1);
+    drifted.bearing_rad = -0.25;
+    c.on_estimate(drifted, t).expect("valid");
+    let out = c.step(t);
+    let target = out.target.expect("still following on the coast");
+    // The person stands where they were last seen: 0.3 rad to the left now.
+    assert!(target.predicted && target.compensated, "{target:?}");
+    assert!((target.bearing_rad - 0.3).abs() < 0.02, "{target:?}");
+    assert!((target.range_m - 1.2).abs() < 0.02, "{target:?}");
+    assert!((target.measured_bearing_rad + 0.25).abs() < 1e-12);
+    // So the robot turns back towards them, not further away.
+    assert!(out.command.angular_rad_per_s > 0.0, "{out:?}");
+    assert_eq!(out.command.linear_m_per_s, 0.0, "{out:?}");
+}

@@ -177,6 +177,11 @@ impl Pursuit {
         );
     }
 
+    /// Capture time of the newest fix, if the filter has one.
+    pub fn last_fix_ns(&self) -> Option<u64> {
+        self.motion.last_fix_ns()
+    }
+
     /// The filtered motion at `now_ns`.
     pub fn motion_at(&self, now_ns: u64) -> Option<MotionState> {
         self.motion.state_at(now_ns)

@@ -57,14 +57,13 @@ const WALKING_RMSE_M: f64 = 0.3;
 const HIDDEN_TARGET_RMSE_M: f64 = 0.4;
 
 /// The same for the brisk walk (0.65 m/s), metres: goal 0.4 m, not met in
-/// lock-step. Measured 0.39-0.53 m over eight runs of the same binaries on a
-/// quiet machine (two of them clean-clone CI rehearsals at 0.506 and
-/// 0.513 m): the robot's 0.7 m/s top speed closes a gap on a 0.65 m/s
-/// walker at only 0.05 m/s, so the whole run's error is set by how soon the
-/// robot starts after the target does, and that start forks on whether the
-/// first frame after it is measured (a coasting frame there holds the robot
-/// back for ~0.4 s: docs/simulation.md). The bound guards against the
-/// PID-alone lag (over 1 m), not the spread of the start.
+/// lock-step. This controller measured 0.40-0.51 m over six runs (0.506 and
+/// 0.513 m in two clean-clone CI rehearsals), and a trial variant 0.39 then
+/// 0.53 m in two runs in a row: the robot's 0.7 m/s top speed closes a gap
+/// on a 0.65 m/s walker at only 0.05 m/s, so the whole run's error is set
+/// by how soon the robot starts after the target does, and the start forks
+/// (docs/simulation.md, "the brisk walk's start forks"). The bound guards
+/// against the PID-alone lag (over 1 m), not the spread of the start.
 const BRISK_RMSE_M: f64 = 0.6;
 
 fn lock_step(name: &str) -> Option<Report> {

@@ -413,20 +413,22 @@ impl CropDetector {
     }
 
     /// Runs `run` on `pipeline` at `input_px`, and puts the pipeline back
-    /// at the full frame's input whatever happened (so whole-frame calls
-    /// never see a crop's size).
+    /// at the input it had whatever happened (so whole-frame calls never
+    /// see a crop's size).
     fn at_input<T>(
         &mut self,
         pipeline: &mut PosePipeline,
         input_px: (u32, u32),
         run: impl FnOnce(&mut PosePipeline) -> Result<T, PoseError>,
     ) -> Result<T, FastPathError> {
+        let description = pipeline.net().description();
+        let previous_px = (description.input_width_px, description.input_height_px);
         pipeline.set_input_size(input_px)?;
         if !self.input_sizes.contains(&input_px) && self.input_sizes.len() < MAX_INPUT_SIZES_KEPT {
             self.input_sizes.push(input_px);
         }
         let result = run(pipeline);
-        pipeline.set_input_size(self.full_input_px)?;
+        pipeline.set_input_size(previous_px)?;
         Ok(result?)
     }
 

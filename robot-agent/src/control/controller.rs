@@ -601,8 +601,7 @@ impl FollowController {
             stop_allowance_m: self.cfg.stop_allowance_m,
         };
         let flags = EstimateFlags {
-            coasting: e.state == TrackState::Coasting
-                || e.range_method == sf_shared::wire::RangeMethod::Predicted,
+            coasting: is_coasting(e),
             ambiguous: e.ambiguous,
         };
         Some(self.pursuit.plan(
@@ -1105,8 +1104,7 @@ impl FollowController {
     /// move when the robot does. `None` (steer on the server's prediction)
     /// for a measurement, or with no fix in the filter.
     fn coasting_point(&self, e: &TargetEstimate, now_ns: u64) -> Option<(f64, f64)> {
-        let coasting = e.state == TrackState::Coasting || e.range_method == RangeMethod::Predicted;
-        if !coasting {
+        if !is_coasting(e) {
             return None;
         }
         let last_fix_ns = self.pursuit.last_fix_ns()?;
@@ -1141,6 +1139,11 @@ impl FollowController {
 /// A real measurement: seen in this frame and ranged, not predicted.
 fn is_measurement(e: &TargetEstimate) -> bool {
     e.state == TrackState::Tracking && e.range_method != RangeMethod::Predicted
+}
+
+/// A prediction of the tracker's, not a measurement of this frame.
+fn is_coasting(e: &TargetEstimate) -> bool {
+    e.state == TrackState::Coasting || e.range_method == RangeMethod::Predicted
 }
 
 /// Whether a tracker state carries a position to follow.

@@ -8,6 +8,9 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
+use rand::{Rng as _, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
 use sf_arcos::command::{num, ClientCommand};
 use sf_arcos::info::{RobotConfigPacket, RobotIdentity};
 use sf_arcos::packet::Decoder;
@@ -317,29 +320,33 @@ pub struct SimSnapshot {
     pub last_stop_at: Option<Duration>,
 }
 
-/// A small deterministic PRNG (xorshift64*) for fault injection.
+/// The fault and odometry draws: a seeded ChaCha8 stream (the same seed, the
+/// same run), as everywhere else in the workspace.
 #[derive(Debug, Clone)]
-struct Rng(u64);
+struct Rng(ChaCha8Rng);
 
 impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    fn seeded(seed: u64) -> Self {
+        Self(ChaCha8Rng::seed_from_u64(seed))
     }
     fn chance(&mut self, p: f64) -> bool {
-        p > 0.0 && (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64 <= p
+        p > 0.0 && self.uniform() < p
+    }
+    fn coin(&mut self) -> bool {
+        self.0.gen()
     }
     fn nonzero_mask(&mut self) -> u8 {
-        (self.next_u64() % 255) as u8 + 1
+        self.0.gen_range(1..=u8::MAX)
     }
+    /// Uniform in [0, 1).
     fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.gen()
     }
-    /// Roughly standard normal (sum of 12 uniforms).
+    /// Standard normal (Box-Muller).
     fn gaussian(&mut self) -> f64 {
-        (0..12).map(|_| self.uniform()).sum::<f64>() - 6.0
+        // 1 - u lies in (0, 1], so the logarithm is finite.
+        let radius = (-2.0 * (1.0 - self.uniform()).ln()).sqrt();
+        radius * (std::f64::consts::TAU * self.uniform()).cos()
     }
 }
 
@@ -404,13 +411,10 @@ impl SimRobot {
     pub fn new(cfg: SimConfig) -> Self {
         let conv = ConvFactors::for_subclass(&cfg.identity.subclass)
             .unwrap_or_else(|| ConvFactors::with_dist(1.0));
-        let rng = Rng(cfg.seed | 1);
-        let mut odom_rng = Rng(cfg.odometry.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
-        let drift_sign = if odom_rng.next_u64() & 1 == 0 {
-            1.0
-        } else {
-            -1.0
-        };
+        let rng = Rng::seeded(cfg.seed);
+        // Its own stream, so fault draws never shift the odometry's walk.
+        let mut odom_rng = Rng::seeded(cfg.odometry.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let drift_sign = if odom_rng.coin() { 1.0 } else { -1.0 };
         let drift_rad_per_m = drift_sign * cfg.odometry.heading_drift_deg_per_m.to_radians();
         let mut robot = Self {
             conv,
@@ -1359,6 +1363,32 @@ mod tests {
         assert!((slip(0.8) - 2.0 * slip(0.4)).abs() < 1e-12);
         assert!((slip(-0.8) - slip(0.8)).abs() < 1e-12);
         assert!((slip(10.0) - model.max_slip).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_seeded_draws_repeat_and_have_the_moments_they_claim() {
+        let draws = |seed| {
+            let mut rng = Rng::seeded(seed);
+            (0..20_000).map(|_| rng.gaussian()).collect::<Vec<f64>>()
+        };
+        let a = draws(7);
+        assert_eq!(a, draws(7));
+        assert_ne!(a, draws(8));
+        let mean = a.iter().sum::<f64>() / a.len() as f64;
+        let var = a.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / a.len() as f64;
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
+        // Tails beyond 3 sigma exist (a sum of 12 uniforms would still have
+        // them, a clipped or uniform stand-in would not): about 0.27 %.
+        let tails = a.iter().filter(|x| x.abs() > 3.0).count();
+        assert!((20..110).contains(&tails), "{tails}");
+        let mut rng = Rng::seeded(7);
+        let hits = (0..10_000).filter(|_| rng.chance(0.1)).count();
+        assert!((850..1150).contains(&hits), "{hits}");
+        assert!((0..1000).all(|_| rng.nonzero_mask() != 0));
+        assert!(!Rng::seeded(1).chance(0.0));
     }
 
     #[test]

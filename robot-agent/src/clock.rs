@@ -180,6 +180,44 @@ pub trait Clock: Send + Sync + std::fmt::Debug {
     }
 }
 
+/// Waits for the control loop's next tick, due at control time `due`:
+/// ticks keep to control time, so a simulation's clock that runs faster
+/// than the wall, or stops and starts, puts them at the same control times
+/// however long its pauses last on the wall (a wall-clock interval would
+/// not). While the clock stands still it returns after one wall
+/// `paused_period` instead (a paused tick: nothing moves, but estimates that
+/// arrive are still taken in, and one of them is what lets the clock run).
+pub async fn control_tick(clock: &dyn Clock, due: ControlTime, paused_period: Duration) {
+    loop {
+        let now = clock.now();
+        if now >= due {
+            return;
+        }
+        if clock.is_paused() {
+            tokio::time::sleep(paused_period).await;
+            if clock.is_paused() {
+                return;
+            }
+            continue;
+        }
+        let wait = clock.wall_span(due.saturating_duration_since(now));
+        tokio::time::sleep(wait.max(Duration::from_micros(50))).await;
+    }
+}
+
+/// The tick after one at control time `ticked` that was due at `due`: one
+/// period on from `due`, so the ticks keep their phase; one period from
+/// `ticked` where the loop fell a whole period behind (no burst of ticks to
+/// catch up, as `MissedTickBehavior::Delay`).
+pub fn next_tick(due: ControlTime, ticked: ControlTime, period: Duration) -> ControlTime {
+    let next = due + period;
+    if next <= ticked {
+        ticked + period
+    } else {
+        next
+    }
+}
+
 /// Control time on the process's monotonic clock.
 fn monotonic_now() -> ControlTime {
     ControlTime(
@@ -331,7 +369,66 @@ impl WallOffset {
 )]
 mod tests {
     use super::*;
+    use std::sync::atomic::AtomicBool;
     use std::time::Duration;
+
+    /// A clock that stands still while `paused` (a lock-step pause).
+    #[derive(Debug, Default)]
+    struct Frozen {
+        at: ManualClock,
+        paused: AtomicBool,
+    }
+
+    impl Clock for Frozen {
+        fn now(&self) -> ControlTime {
+            self.at.now()
+        }
+        fn wall_ns(&self) -> u64 {
+            self.at.wall_ns()
+        }
+        fn is_paused(&self) -> bool {
+            self.paused.load(Ordering::SeqCst)
+        }
+    }
+
+    #[test]
+    fn ticks_keep_their_phase_and_a_late_loop_does_not_burst() {
+        let ms = |v: u64| ControlTime::from_ns(CONTROL_BASE_NS + v * 1_000_000);
+        let period = Duration::from_millis(50);
+        // On time or a little late: one period on from when it was due.
+        assert_eq!(next_tick(ms(100), ms(100), period), ms(150));
+        assert_eq!(next_tick(ms(100), ms(103), period), ms(150));
+        // A whole period behind: one period from now, no catching up.
+        assert_eq!(next_tick(ms(100), ms(170), period), ms(220));
+    }
+
+    #[test]
+    fn a_tick_waits_for_its_control_time_or_one_paused_period() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .expect("runtime");
+        rt.block_on(async {
+            let wall = SystemClock;
+            let due = wall.now() + Duration::from_millis(30);
+            control_tick(&wall, due, Duration::from_millis(1)).await;
+            assert!(wall.now() >= due);
+            // Due already: at once.
+            control_tick(&wall, due, Duration::from_secs(60)).await;
+            // A clock that stands still short of `due` gives a paused tick
+            // after one paused period; time has not moved.
+            let frozen = Frozen::default();
+            frozen.paused.store(true, Ordering::SeqCst);
+            let before = frozen.now();
+            control_tick(
+                &frozen,
+                before + Duration::from_secs(1),
+                Duration::from_millis(5),
+            )
+            .await;
+            assert_eq!(frozen.now(), before);
+        });
+    }
 
     #[test]
     fn control_time_is_monotonic_and_wall_stamps_are_unix_time() {

@@ -91,9 +91,34 @@ impl PauseLedger {
         }
     }
 
-    /// Lets virtual time run again from `at` (no effect when running).
+    /// Arms a pause that begins exactly when virtual time reaches `target`
+    /// (as seen at wall instant `now`, with the clock running): readers
+    /// never see virtual time past `target`, however late the caller wakes
+    /// up. The pause's wall instant; `now` where `target` has already
+    /// passed (a pause from now). No effect when already paused.
+    pub fn pause_at_elapsed(&mut self, target: Duration, now: Instant) -> Instant {
+        if let Some(start) = self.open {
+            return start;
+        }
+        let ahead = target.saturating_sub(self.elapsed_at(now));
+        let start = if ahead.is_zero() {
+            now
+        } else {
+            // Running from now on: virtual time gains `scale` s per wall s.
+            now + ahead.div_f64(self.scale)
+        };
+        self.pause(start);
+        self.open.unwrap_or(start)
+    }
+
+    /// Lets virtual time run again from `at` (no effect when running; a
+    /// pause armed for later than `at` is called off).
     pub fn resume(&mut self, at: Instant) {
         if let Some(start) = self.open.take() {
+            if start > at {
+                self.pauses = self.pauses.saturating_sub(1);
+                return;
+            }
             self.closed.push_back((start, at.max(start)));
             while self.closed.len() > PAUSES_KEPT {
                 if let Some((start, end)) = self.closed.pop_front() {
@@ -103,9 +128,10 @@ impl PauseLedger {
         }
     }
 
-    /// Whether the clock is paused.
-    pub fn is_paused(&self) -> bool {
-        self.open.is_some()
+    /// Whether the clock stands still at `at` (a pause armed for later
+    /// has not begun yet).
+    pub fn is_paused_at(&self, at: Instant) -> bool {
+        self.open.is_some_and(|start| at >= start)
     }
 
     /// How many times it was paused.
@@ -214,7 +240,40 @@ impl SimClock {
 
     /// Whether the clock is paused now.
     pub fn is_paused(&self) -> bool {
-        self.lock().is_paused()
+        self.lock().is_paused_at(wall_instant())
+    }
+
+    /// Pauses the clock exactly when virtual time reaches `target` since the
+    /// origin, and returns once it stands there: every reader (the
+    /// simulated Pioneer, the agent's tick, the cameras' stamps) sees the
+    /// pause at that virtual instant, not at a sleeper's late wake-up, so a
+    /// lock-step run does not depend on how punctually its threads wake.
+    /// A target already passed pauses now; while the clock is paused it
+    /// first waits for someone to resume it.
+    pub fn pause_at_elapsed(&self, target: Duration) {
+        loop {
+            let now = wall_instant();
+            let start = {
+                let mut ledger = self.lock();
+                if ledger.is_paused_at(now) {
+                    None
+                } else {
+                    Some(ledger.pause_at_elapsed(target, now))
+                }
+            };
+            match start {
+                // Someone else's pause: wait for its end.
+                None => std::thread::sleep(Duration::from_millis(2)),
+                Some(start) => {
+                    std::thread::sleep(start.saturating_duration_since(now));
+                    // Ours stands at `target`; one armed by someone else may
+                    // stand short of it (then wait for its end and go on).
+                    if self.elapsed() >= target {
+                        return;
+                    }
+                }
+            }
+        }
     }
 
     /// Virtual time since the clock was made.
@@ -289,16 +348,61 @@ mod tests {
         let t0 = Instant::now();
         let mut ledger = PauseLedger::new(t0);
         ledger.pause(t0 + ms(100));
-        assert!(ledger.is_paused());
+        assert!(ledger.is_paused_at(t0 + ms(100)));
         assert_eq!(ledger.elapsed_at(t0 + ms(100)), ms(100));
         assert_eq!(ledger.elapsed_at(t0 + ms(900)), ms(100));
         ledger.resume(t0 + ms(900));
-        assert!(!ledger.is_paused());
+        assert!(!ledger.is_paused_at(t0 + ms(900)));
         assert_eq!(ledger.elapsed_at(t0 + ms(1000)), ms(200));
         // Instants inside and before the pause map as they did then.
         assert_eq!(ledger.elapsed_at(t0 + ms(50)), ms(50));
         assert_eq!(ledger.elapsed_at(t0 + ms(500)), ms(100));
         assert_eq!(ledger.paused_before(t0 + ms(2000)), ms(800));
+    }
+
+    #[test]
+    fn an_armed_pause_stops_virtual_time_exactly_at_its_target() {
+        let t0 = Instant::now();
+        // Scale 4, one earlier pause: the armed pause's wall instant must
+        // account for both.
+        let mut ledger = PauseLedger::with_scale(t0, 4.0);
+        ledger.pause(t0 + ms(50));
+        ledger.resume(t0 + ms(350));
+        // At wall 400 ms: 100 ms running = 400 ms virtual.
+        assert_eq!(ledger.elapsed_at(t0 + ms(400)), ms(400));
+        let start = ledger.pause_at_elapsed(ms(1000), t0 + ms(400));
+        assert_eq!(start, t0 + ms(550));
+        assert!(!ledger.is_paused_at(t0 + ms(549)));
+        assert!(ledger.is_paused_at(t0 + ms(550)));
+        assert_eq!(ledger.elapsed_at(t0 + ms(500)), ms(800));
+        // However late a reader looks, virtual time stands at the target.
+        for late in [550, 551, 600, 5000] {
+            assert_eq!(ledger.elapsed_at(t0 + ms(late)), ms(1000), "{late}");
+        }
+        ledger.resume(t0 + ms(6000));
+        assert_eq!(ledger.elapsed_at(t0 + ms(6010)), ms(1040));
+        // A target already passed pauses now; arming while paused keeps
+        // the pause there is.
+        assert_eq!(
+            ledger.pause_at_elapsed(ms(10), t0 + ms(7000)),
+            t0 + ms(7000)
+        );
+        assert_eq!(
+            ledger.pause_at_elapsed(ms(99_000), t0 + ms(7100)),
+            t0 + ms(7000)
+        );
+        assert_eq!(ledger.pauses(), 3);
+    }
+
+    #[test]
+    fn resuming_before_an_armed_pause_calls_it_off() {
+        let t0 = Instant::now();
+        let mut ledger = PauseLedger::new(t0);
+        ledger.pause_at_elapsed(ms(500), t0 + ms(100));
+        ledger.resume(t0 + ms(200));
+        assert_eq!(ledger.pauses(), 0);
+        assert_eq!(ledger.elapsed_at(t0 + ms(800)), ms(800));
+        assert!(!ledger.is_paused_at(t0 + ms(800)));
     }
 
     #[test]

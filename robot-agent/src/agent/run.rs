@@ -17,7 +17,9 @@ use super::base::MobileBase;
 use super::config::{AgentConfig, NODE_NAME};
 use crate::capture::stream::{FrameSink, Streamer, ZenohFrameSink};
 use crate::capture::{CaptureStats, StereoSource};
-use crate::clock::{SharedClock, SystemClock, WallOffset, WallStepSeen};
+use crate::clock::{
+    control_tick, next_tick, ControlTime, SharedClock, SystemClock, WallOffset, WallStepSeen,
+};
 use crate::control::controller::{CommandOutcome, ControlOutput, ControllerStats};
 use crate::control::FollowController;
 
@@ -404,6 +406,11 @@ impl Loop<'_> {
     }
 }
 
+/// Wall time between paused ticks (a lock-step clock standing still): how
+/// soon an estimate that arrives during the pause takes effect, and so lets
+/// the clock run on.
+const PAUSED_TICK: Duration = Duration::from_millis(10);
+
 /// Runs the agent until `shutdown` resolves: capture (when `source` is
 /// given), follow control on `base`, status and telemetry, all over
 /// `session`. The robot is stopped and the motors turned off on exit.
@@ -523,10 +530,13 @@ pub async fn run_agent_with(
     let status_period = Duration::from_secs_f64(1.0 / cfg.agent.status_rate_hz);
     let telemetry_period = Duration::from_secs_f64(cfg.agent.telemetry_period_s);
     // The tick's period is control time: on a simulation's clock that runs
-    // faster than the wall, the tick runs faster too. Status and telemetry
-    // are due in control time as well.
-    let mut control = tokio::time::interval(state.clock.wall_span(control_period));
-    control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // faster than the wall, the tick runs faster too, and pauses do not
+    // shift its phase (`control_tick`). Status and telemetry are due in
+    // control time as well. While a lock-step clock stands still, a paused
+    // tick every PAUSED_TICK takes in the estimate that lets it run again.
+    let tick_clock = state.clock.clone();
+    let paused_tick = PAUSED_TICK.min(control_period);
+    let mut tick_due = state.clock.now();
     let mut next_status = state.clock.now();
     let mut next_telemetry = state.clock.now() + telemetry_period;
     // CPU use is per second of the machine's time, whatever the clock.
@@ -549,8 +559,12 @@ pub async fn run_agent_with(
                     state.on_liveliness_sample(&sample);
                 }
             },
-            _ = control.tick() => {
+            () = control_tick(&*tick_clock, tick_due, paused_tick) => {
                 let now = state.clock.control_ns();
+                // A paused tick (the clock stands still) leaves the schedule.
+                if ControlTime::from_ns(now) >= tick_due {
+                    tick_due = next_tick(tick_due, ControlTime::from_ns(now), control_period);
+                }
                 state.watch_wall_clock(now);
                 let mut answered: Option<u64> = None;
                 while let Ok(Some(sample)) = targets.try_recv() {
@@ -565,7 +579,8 @@ pub async fn run_agent_with(
                 }
                 if let (Some(capture_ns), Some(hook)) = (answered, on_estimate_applied.as_mut()) {
                     hook(capture_ns);
-                    control.reset();
+                    // The next tick one period after the estimate took effect.
+                    tick_due = ControlTime::from_ns(now) + control_period;
                 }
                 if stop_when_capture_ends && streamer.as_ref().is_some_and(Streamer::is_finished) {
                     tracing::info!("the camera source has ended: stopping");

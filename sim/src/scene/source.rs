@@ -171,12 +171,14 @@ impl LockStepGate {
         state.newest >= capture_ns
     }
 
-    /// Pauses the clock for a frame taken now; the frame's virtual stamp.
-    /// Under the gate's lock, so an answer to an older frame that arrives
-    /// meanwhile cannot resume it.
-    fn pause_for_frame(&self, clock: &SimClock) -> u64 {
+    /// Pauses the clock for a frame taken at virtual `slot` (exactly there,
+    /// however late this thread wakes); the frame's virtual stamp. The
+    /// lock is taken once the clock stands, so an answer to an older frame
+    /// that arrives meanwhile cannot resume it (answers to older frames no
+    /// longer resume anything: `paused_for` is none until now).
+    fn pause_for_frame(&self, clock: &SimClock, slot: Duration) -> u64 {
+        clock.pause_at_elapsed(slot);
         let mut state = self.lock();
-        clock.pause();
         let capture_ns = clock.now_ns();
         state.paused_for = Some(capture_ns);
         capture_ns
@@ -190,9 +192,23 @@ impl LockStepGate {
             return;
         }
         clock.resume();
-        clock.sleep_until_elapsed(capture_elapsed + latency);
-        let _state = self.lock();
-        clock.pause();
+        clock.pause_at_elapsed(capture_elapsed + latency);
+    }
+
+    /// The frame the clock is paused for will get no answer (the simulation
+    /// damaged it on purpose, so that nothing can decode it): lets virtual
+    /// time run on at once, from where it stands, as the lock-step timeout
+    /// would after its wall-clock wait; the next frame does not wait for
+    /// it either.
+    pub fn unanswerable(&self) {
+        let mut state = self.lock();
+        if let Some(paused_for) = state.paused_for.take() {
+            state.newest = state.newest.max(paused_for);
+            if let Some(clock) = &self.clock {
+                clock.resume();
+            }
+        }
+        self.inner.1.notify_all();
     }
 
     /// Lets the clock run after a frame that got no answer in time.
@@ -450,8 +466,7 @@ impl SimStereoSource {
                     }
                     if frame < self.world.scenario().frame_count() {
                         let slot = origin + Duration::from_secs_f64(frame as f64 * period_s);
-                        clock.sleep_until_elapsed(slot);
-                        self.virtual_capture_ns = Some(gate.pause_for_frame(clock));
+                        self.virtual_capture_ns = Some(gate.pause_for_frame(clock, slot));
                         self.virtual_capture_elapsed = Some(slot);
                         if !self.extra_pause.is_zero() {
                             std::thread::sleep(self.extra_pause);
@@ -601,7 +616,7 @@ mod tests {
     fn a_clocked_gate_pauses_per_frame_and_only_that_frames_answer_resumes() {
         let clock = SimClock::new();
         let gate = LockStepGate::new(Duration::from_millis(20)).with_clock(clock.clone());
-        let first = gate.pause_for_frame(&clock);
+        let first = gate.pause_for_frame(&clock, clock.elapsed());
         assert!(clock.is_paused());
         assert_eq!(
             clock.now_ns(),
@@ -610,8 +625,9 @@ mod tests {
         );
         gate.answered(first);
         assert!(!clock.is_paused());
-        std::thread::sleep(Duration::from_millis(5));
-        let second = gate.pause_for_frame(&clock);
+        let slot = clock.elapsed() + Duration::from_millis(5);
+        let second = gate.pause_for_frame(&clock, slot);
+        assert_eq!(clock.elapsed(), slot, "paused at the slot itself");
         assert!(second > first);
         // A late answer to the first frame must not let time run on.
         gate.answered(first);
@@ -623,21 +639,31 @@ mod tests {
     }
 
     #[test]
+    fn a_frame_that_cannot_be_answered_releases_the_clock_at_once() {
+        let clock = SimClock::new();
+        let gate = LockStepGate::new(Duration::from_secs(30)).with_clock(clock.clone());
+        let capture = gate.pause_for_frame(&clock, clock.elapsed());
+        gate.unanswerable();
+        assert!(!clock.is_paused());
+        // The next frame does not wait the 30 s timeout for it.
+        assert!(gate.wait_for(capture));
+        // Only the frame paused for is released: nothing else is pending.
+        gate.unanswerable();
+        assert!(!clock.is_paused());
+        assert_eq!(clock.pauses(), 1);
+    }
+
+    #[test]
     fn a_virtual_latency_runs_the_clock_on_then_pauses_for_the_same_frame() {
         let clock = SimClock::new();
         let gate = LockStepGate::new(Duration::from_millis(20)).with_clock(clock.clone());
         let capture_elapsed = clock.elapsed();
-        let capture = gate.pause_for_frame(&clock);
+        let capture = gate.pause_for_frame(&clock, capture_elapsed);
         gate.run_latency(&clock, capture_elapsed, Duration::from_millis(30));
         assert!(clock.is_paused(), "paused again after the latency");
         let paused_at = clock.elapsed();
-        // At least the latency ran; how much more is the sleeping thread's
-        // wake-up, which a loaded machine stretches (hence no tight bound).
-        let ran = paused_at.saturating_sub(capture_elapsed);
-        assert!(
-            ran >= Duration::from_millis(30) && ran < Duration::from_millis(1000),
-            "{ran:?} of virtual time"
-        );
+        // Exactly the latency ran, however late the sleeping thread woke.
+        assert_eq!(paused_at - capture_elapsed, Duration::from_millis(30));
         std::thread::sleep(Duration::from_millis(10));
         assert_eq!(clock.elapsed(), paused_at, "time moved while paused");
         assert!(clock.now_ns() >= capture);

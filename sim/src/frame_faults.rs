@@ -17,6 +17,8 @@ use sf_shared::wire::{self, StereoFrame, StereoImages};
 
 use robot_agent::capture::stream::FrameSink;
 
+use crate::scene::source::LockStepGate;
+
 /// What is done to one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrameDamage {
@@ -68,6 +70,8 @@ pub struct CorruptFrames {
     frames: Range<u64>,
     published: Arc<AtomicU64>,
     damaged: Arc<AtomicU64>,
+    /// Lock-step: told that a damaged frame will get no answer.
+    gate: Option<LockStepGate>,
 }
 
 impl CorruptFrames {
@@ -77,7 +81,16 @@ impl CorruptFrames {
             frames,
             published: Arc::new(AtomicU64::new(0)),
             damaged: Arc::new(AtomicU64::new(0)),
+            gate: None,
         }
+    }
+
+    /// In a lock-step run: a damaged frame releases `gate` as soon as it is
+    /// sent (no decoder can answer it), instead of costing a lock-step
+    /// timeout of wall time; in virtual time the run is the same.
+    pub fn with_gate(mut self, gate: LockStepGate) -> Self {
+        self.gate = Some(gate);
+        self
     }
 
     /// The damage for the `n`-th published frame, if any.
@@ -121,7 +134,11 @@ impl FrameSink for CorruptingSink {
             Some(how) => {
                 self.plan.damaged.fetch_add(1, Ordering::Relaxed);
                 tracing::info!("fault injection: frame {n} sent damaged ({how:?})");
-                self.inner.publish(damage(&payload, how))
+                let sent = self.inner.publish(damage(&payload, how));
+                if let Some(gate) = &self.plan.gate {
+                    gate.unanswerable();
+                }
+                sent
             }
             None => self.inner.publish(payload),
         }

@@ -24,8 +24,10 @@ use scenario_util::{assert_ends_behind_the_stopped_target, follow_run, RunOption
 #[test]
 fn corrupt_frames_mid_run_are_counted_and_the_server_keeps_going() {
     // Frames 50-53: t = 10.0-10.6 s, the target walking. A damaged frame
-    // gets no estimate, so each costs one lock-step timeout of wall time
-    // (10 s) and the controller sees a 1 s gap, a safety stop.
+    // gets no estimate, so the controller sees a 1 s gap, a safety stop.
+    // The simulation knows it damaged them and lets virtual time run on at
+    // once (before, each cost a 10 s lock-step timeout of wall time; the
+    // same run in virtual time).
     let options = RunOptions {
         corrupt_frames: Some("50..54".into()),
         tag: "-corrupt",

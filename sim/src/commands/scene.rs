@@ -653,7 +653,13 @@ async fn sim_run(args: SimRunArgs) -> anyhow::Result<()> {
         }
         None => Pacing::RealTime,
     };
-    let corrupt = args.corrupt_frames.clone().map(CorruptFrames::new);
+    let corrupt = args.corrupt_frames.clone().map(|frames| {
+        let plan = CorruptFrames::new(frames);
+        match &pacing {
+            Pacing::LockStep(gate) => plan.with_gate(gate.clone()),
+            Pacing::RealTime => plan,
+        }
+    });
     if let Some(plan) = &corrupt {
         let plan = plan.clone();
         options.frame_sink = Some(Box::new(move |sink| plan.wrap(sink)));

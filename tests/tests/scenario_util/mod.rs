@@ -35,11 +35,12 @@ pub const LOCK_STEP_RATE_HZ: f64 = 5.0;
 /// How many times faster than the wall virtual time runs between frames in
 /// the lock-step runs (`sf-sim run --time-scale`): the whole closed loop
 /// (simulated Pioneer, driver, agent tick, cameras, people) runs on that
-/// clock. 1 until a scaled run is shown to match a wall-paced one on a quiet
-/// machine (a late wake-up costs N times as much virtual time; the one
-/// comparison so far ran at load 10-25 and did not match:
-/// docs/simulation.md); `SF_TIME_SCALE=4` runs the faster variant.
-pub const LOCK_STEP_TIME_SCALE: f64 = 1.0;
+/// clock. Frames pause at their exact virtual slot and the agent ticks on
+/// virtual time, so a late wake-up no longer moves either; the brisk walk
+/// gave walking rmse 0.40 / 0.47 m at scale 1 and 0.45 / 0.43 m at scale 4
+/// (quiet machine, docs/simulation.md), in 51 s and 28-30 s of wall time.
+/// `SF_TIME_SCALE=1` runs the wall-paced variant.
+pub const LOCK_STEP_TIME_SCALE: f64 = 4.0;
 
 /// Wall seconds a lock-step frame may wait for its estimate.
 pub const LOCK_STEP_TIMEOUT_S: f64 = 10.0;

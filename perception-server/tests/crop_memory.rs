@@ -14,12 +14,8 @@ use common_scene::{crops, decode_pair, render_jpeg, scene};
 
 /// Resident memory of this process, KiB.
 fn rss_kb() -> u64 {
-    let status = std::fs::read_to_string("/proc/self/status").expect("/proc/self/status");
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .expect("VmRSS")
+    sf_shared::proc_memory::process_kib(None, sf_shared::proc_memory::RESIDENT)
+        .expect("VmRSS in /proc/self/status")
 }
 
 /// A crop centred in a 640x480 view at the full frame's scale per axis

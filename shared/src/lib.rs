@@ -21,6 +21,7 @@ pub mod keys;
 pub mod log_limit;
 pub mod pairing;
 pub mod people;
+pub mod proc_memory;
 #[cfg(feature = "zenoh")]
 pub mod publish;
 pub mod se2;

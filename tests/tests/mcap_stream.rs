@@ -69,11 +69,7 @@ fn write_recording(path: &Path) {
 
 /// `VmHWM` of a live process, KiB.
 fn peak_rss_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|line| line.strip_prefix("VmHWM:"))
-        .and_then(|rest| rest.trim().trim_end_matches("kB").trim().parse().ok())
+    sf_shared::proc_memory::process_kib(Some(pid), sf_shared::proc_memory::PEAK_RESIDENT)
 }
 
 #[test]

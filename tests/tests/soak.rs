@@ -87,14 +87,7 @@ fn free_endpoint() -> String {
 
 /// VmRSS of `pid` in KiB, if it still runs.
 fn rss_kb(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()
+    sf_shared::proc_memory::process_kib(Some(pid), sf_shared::proc_memory::RESIDENT)
 }
 
 /// A scenario of `duration_s`: the target sways left and right 3 m ahead of

@@ -640,11 +640,7 @@ fn run_peer(args: &Args, images: &[PathBuf]) -> Result<PeerRun> {
 }
 
 fn peak_rss_kb() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+    sf_shared::proc_memory::process_kib(None, sf_shared::proc_memory::PEAK_RESIDENT)
 }
 
 fn mean(values: &[f64]) -> f64 {

@@ -8,6 +8,7 @@
 //! takes the colour of the square it hits; a white margin of one square
 //! surrounds the board, and a mid grey wall fills the rest.
 
+use nalgebra::{Rotation3, Vector3};
 use opencv::core::{self, Mat, Scalar};
 use opencv::prelude::*;
 use sf_shared::geometry::PinholeRig;
@@ -40,21 +41,11 @@ pub struct BoardPose {
 
 impl BoardPose {
     /// Rotation from the board's frame (its rows along x, columns along y,
-    /// normal along z) to the camera's.
-    fn rotation(&self) -> [[f64; 3]; 3] {
-        let (sy, cy) = self.yaw_rad.sin_cos();
-        let (sp, cp) = self.pitch_rad.sin_cos();
-        // R = R_yaw(about y) * R_pitch(about x).
-        [
-            [cy, sy * sp, sy * cp],
-            [0.0, cp, -sp],
-            [-sy, cy * sp, cy * cp],
-        ]
+    /// normal along z) to the camera's: yaw about y after pitch about x.
+    fn rotation(&self) -> Rotation3<f64> {
+        Rotation3::from_axis_angle(&Vector3::y_axis(), self.yaw_rad)
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), self.pitch_rad)
     }
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// One eye's pinhole image of `board` at `pose`, 8-bit BGR.
@@ -68,37 +59,34 @@ pub fn render_chessboard(
     let mut image = Mat::new_rows_cols_with_default(h, w, core::CV_8UC3, Scalar::all(128.0))
         .map_err(KitError::cv("allocating the chessboard image"))?;
     let r = pose.rotation();
-    let column = |i: usize| [r[0][i], r[1][i], r[2][i]];
-    let (along_x, along_y, normal) = (column(0), column(1), column(2));
+    let (along_x, along_y, normal) = (r * Vector3::x(), r * Vector3::y(), r * Vector3::z());
     let sq = board.square_m;
     // The board's own origin is its first inner corner.
-    let half = [
-        f64::from(board.columns - 1) * sq / 2.0,
-        f64::from(board.rows - 1) * sq / 2.0,
-    ];
-    let origin = [0, 1, 2].map(|k| pose.centre_m[k] - along_x[k] * half[0] - along_y[k] * half[1]);
+    let origin = Vector3::from(pose.centre_m)
+        - along_x * (f64::from(board.columns - 1) * sq / 2.0)
+        - along_y * (f64::from(board.rows - 1) * sq / 2.0);
     let eye_x_m = match eye {
         Eye::Left => 0.0,
         Eye::Right => rig.baseline_m,
     };
-    let from_eye = [origin[0] - eye_x_m, origin[1], origin[2]];
-    let plane = dot(normal, from_eye);
+    let from_eye = origin - Vector3::new(eye_x_m, 0.0, 0.0);
+    let plane = normal.dot(&from_eye);
     // Squares run from one before the first inner corner to one after the
     // last; the white margin is one square more.
     let (columns, rows) = (f64::from(board.columns), f64::from(board.rows));
     let shade = |u: f64, v: f64| -> f64 {
-        let ray = [
+        let ray = Vector3::new(
             (u - rig.cx_px) / rig.focal_px,
             (v - rig.cy_px) / rig.focal_px,
             1.0,
-        ];
-        let along = dot(normal, ray);
+        );
+        let along = normal.dot(&ray);
         if along.abs() < 1e-9 || plane / along <= 0.0 {
             return 128.0;
         }
-        let s = plane / along;
-        let hit = [0, 1, 2].map(|k| ray[k] * s - from_eye[k]);
-        let (p, q) = (dot(along_x, hit) / sq, dot(along_y, hit) / sq);
+        // Where the ray meets the board's plane, from the board's origin.
+        let hit = ray * (plane / along) - from_eye;
+        let (p, q) = (along_x.dot(&hit) / sq, along_y.dot(&hit) / sq);
         if p < -2.0 || q < -2.0 || p > columns + 1.0 || q > rows + 1.0 {
             128.0
         } else if p < -1.0 || q < -1.0 || p > columns || q > rows {

@@ -519,6 +519,8 @@ waypoints = [{ t_s = 0.0, x_m = 6.0, y_m = 1.0 }]
             "estimates",
             "detected_fraction",
             "processed_fraction",
+            "acquired_at_s",
+            "kept_fraction",
             "follow_distance_mean_m",
             "follow_distance_rmse_m",
             "range_error_rmse_m",

@@ -133,6 +133,15 @@ pub struct Report {
     /// Fraction of the captured frames the server processed (it skips to
     /// the newest frame when it is busy).
     pub processed_fraction: f64,
+    /// Scenario time of the first frame in which the target was measured
+    /// (how long enrolment and the first lock took), seconds; none if never.
+    #[serde(default)]
+    pub acquired_at_s: Option<f64>,
+    /// Of the frames processed from that one on, the fraction in which the
+    /// target was measured: how well the track, once acquired, was kept
+    /// (`detected_fraction` also counts the frames before the first lock).
+    #[serde(default)]
+    pub kept_fraction: f64,
     /// Mean true robot-target distance while the target walks, metres.
     pub follow_distance_mean_m: Option<f64>,
     /// RMS of (true distance - goal) while the target walks, metres.
@@ -347,7 +356,11 @@ impl Report {
             .collect();
         let by_frame = log.measured_by_frame();
         let measured_frames = by_frame.iter().filter(|e| e.is_some()).count();
-        let processed_frames = log.verdict_by_frame().iter().flatten().count();
+        let verdicts = log.verdict_by_frame();
+        let processed_frames = verdicts.iter().flatten().count();
+        let first_measured = by_frame.iter().position(Option::is_some);
+        let processed_since_acquired =
+            first_measured.map_or(0, |first| verdicts[first..].iter().flatten().count());
 
         // Who each measured estimate points at, in frame order.
         let mut attributed: Vec<Option<usize>> = Vec::new();
@@ -424,6 +437,12 @@ impl Report {
                 0.0
             } else {
                 processed_frames as f64 / log.frames.len() as f64
+            },
+            acquired_at_s: first_measured.map(|i| log.frames[i].t_s),
+            kept_fraction: if processed_since_acquired == 0 {
+                0.0
+            } else {
+                measured_frames as f64 / processed_since_acquired as f64
             },
             follow_distance_mean_m: mean(walking.iter().copied()),
             follow_distance_rmse_m: rms(walking.iter().map(|d| d - goal_m)),
@@ -504,7 +523,7 @@ impl Report {
             .collect();
         let walking = format!(
             "\nwalking |distance - goal|: mean {}, p95 {}; closest at each stop [{}]; restarts [{}]; \
-             estimates {:.1} per second\n\
+             estimates {:.1} per second; first lock at {}, then measured in {:.0} % of processed frames\n\
              target out of view {:.1} s in {} spans (longest {:.1} s, in view at the end: {}); \
              jerk rms {:.2} max {:.2} m/s^3, turn rate rms {:.2} max {:.2} rad/s",
             m(self.follow_error_mean_m),
@@ -512,6 +531,9 @@ impl Report {
             stops.join(", "),
             restarts.join(", "),
             self.estimate_rate_hz,
+            self.acquired_at_s
+                .map_or_else(|| "never".to_string(), |t| format!("{t:.1} s")),
+            100.0 * self.kept_fraction,
             self.target_out_of_view.total_s,
             self.target_out_of_view.spans.len(),
             self.target_out_of_view.longest_s,
@@ -637,6 +659,29 @@ pub(crate) mod tests {
             });
         }
         log
+    }
+
+    #[test]
+    fn frames_before_the_first_lock_count_against_detection_but_not_against_keeping() {
+        let mut log = synthetic_log();
+        for estimate in &mut log.estimates {
+            estimate.measured = estimate.sequence >= 5;
+        }
+        let r = Report::from_log(&log);
+        assert!((r.detected_fraction - 145.0 / 150.0).abs() < 1e-9);
+        assert_eq!(r.kept_fraction, 1.0);
+        let first_lock_s = log.frames[5].t_s;
+        assert_eq!(r.acquired_at_s, Some(first_lock_s));
+        // A miss after the lock counts against keeping.
+        log.estimates[100].measured = false;
+        let r = Report::from_log(&log);
+        assert!((r.kept_fraction - 144.0 / 145.0).abs() < 1e-9);
+        // Never measured: never acquired, nothing kept.
+        for estimate in &mut log.estimates {
+            estimate.measured = false;
+        }
+        let r = Report::from_log(&log);
+        assert_eq!((r.acquired_at_s, r.kept_fraction), (None, 0.0));
     }
 
     #[test]

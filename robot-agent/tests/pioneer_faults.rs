@@ -8,6 +8,9 @@ mod pioneer_util;
 use std::io;
 use std::time::{Duration, Instant};
 
+use rand::{Rng as _, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
 use pioneer_util::*;
 use robot_agent::pioneer::{LinkOpener, Pioneer, PioneerConfig, PioneerError, RobotLink};
 use sf_sim_pioneer::SimConfig;
@@ -122,21 +125,19 @@ fn silence_is_reported_as_a_lost_link_and_recovered() {
 }
 
 /// A "robot" that answers everything with pseudo-random bytes.
-struct Garbage(u64);
+/// Seeded random bytes instead of a robot.
+struct Garbage(ChaCha8Rng);
 
 impl RobotLink for Garbage {
     fn read_timeout(&mut self, buf: &mut [u8], _timeout: Duration) -> io::Result<usize> {
         std::thread::sleep(Duration::from_millis(2));
         let n = buf.len().min(64);
         for b in &mut buf[..n] {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
             // Bias towards header bytes so candidate frames are frequent.
-            *b = match self.0 % 5 {
+            *b = match self.0.gen_range(0..5) {
                 0 => 0xFA,
                 1 => 0xFB,
-                _ => (self.0 >> 8) as u8,
+                _ => self.0.gen(),
             };
         }
         Ok(n)
@@ -156,7 +157,9 @@ struct GarbageOpener;
 
 impl LinkOpener for GarbageOpener {
     fn open(&mut self, _baud: u32) -> io::Result<Box<dyn RobotLink>> {
-        Ok(Box::new(Garbage(0x9E37_79B9_7F4A_7C15)))
+        Ok(Box::new(Garbage(ChaCha8Rng::seed_from_u64(
+            0x9E37_79B9_7F4A_7C15,
+        ))))
     }
     fn describe(&self) -> String {
         "garbage".into()

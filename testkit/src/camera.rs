@@ -70,7 +70,7 @@ pub struct CameraImperfections {
 
 /// Whether a scenario without `perfect` in its `[cameras]` table (or
 /// without the table) gets ideal cameras.
-pub const PERFECT_BY_DEFAULT: bool = false;
+pub const PERFECT_BY_DEFAULT: bool = true;
 
 impl Default for CameraImperfections {
     /// [`Self::realistic`], off when [`PERFECT_BY_DEFAULT`].

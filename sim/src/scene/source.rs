@@ -201,14 +201,10 @@ impl LockStepGate {
     /// would after its wall-clock wait; the next frame does not wait for
     /// it either.
     pub fn unanswerable(&self) {
-        let mut state = self.lock();
-        if let Some(paused_for) = state.paused_for.take() {
-            state.newest = state.newest.max(paused_for);
-            if let Some(clock) = &self.clock {
-                clock.resume();
-            }
+        let paused_for = self.lock().paused_for;
+        if let Some(capture_ns) = paused_for {
+            self.answered(capture_ns);
         }
-        self.inner.1.notify_all();
     }
 
     /// Lets the clock run after a frame that got no answer in time.
